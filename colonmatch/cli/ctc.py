@@ -1,0 +1,1 @@
+"""`colonmatch ctc`: registered when its stage lands."""

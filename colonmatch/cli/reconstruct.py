@@ -1,0 +1,1 @@
+"""`colonmatch reconstruct`: registered when its stage lands."""

@@ -1,0 +1,1 @@
+"""`colonmatch run`: registered when its stage lands."""

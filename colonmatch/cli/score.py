@@ -1,0 +1,1 @@
+"""`colonmatch score`: registered when its stage lands."""

@@ -1,0 +1,1 @@
+"""`colonmatch view`: registered when its stage lands."""
