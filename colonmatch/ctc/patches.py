@@ -1,0 +1,109 @@
+"""Patch centres spread evenly over the wall, and geodesic patches around them.
+
+Centres: farthest-point sampling over the even surface samples, started from the annotated
+polyps so that each polyp is a centre and the rest fill the wall around them. Patches: the
+samples within ``radius_mm`` of the centre along the surface (Dijkstra over mesh edges), not
+in a Euclidean ball, which would reach across a fold to the wall behind it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
+
+from colonmatch.ctc.sampling import SurfaceSamples
+
+# Sources per Dijkstra call: each call returns a (chunk, V) distance array.
+DIJKSTRA_CHUNK = 32
+
+
+@dataclasses.dataclass(frozen=True)
+class Patches:
+    """Patches as CSR rows into the samples.
+
+    Attributes:
+        anchors_mm: (P, 3) the surface point each patch grows from.
+        sample_index: (sum n_i,) indices into the samples, patch after patch.
+        geodesic_mm: (sum n_i,) each point's distance from its patch's anchor along the wall.
+        offsets: (P + 1,) row ``i`` is ``sample_index[offsets[i]:offsets[i + 1]]``.
+    """
+
+    anchors_mm: np.ndarray
+    sample_index: np.ndarray
+    geodesic_mm: np.ndarray
+    offsets: np.ndarray
+
+
+def farthest_point_centres(points_mm: np.ndarray, fixed_mm: np.ndarray, n_total: int) -> np.ndarray:
+    """Indices of ``n_total - len(fixed_mm)`` of the (N, 3) ``points_mm``, farthest-point order.
+
+    ``fixed_mm`` (K, 3) are centres already placed (the polyps): the new ones keep away from
+    them as from each other. Deterministic: without fixed centres it starts at point 0 (the
+    samples come in seeded random order).
+    """
+    n_new = n_total - len(fixed_mm)
+    if n_new <= 0:
+        return np.zeros(0, int)
+    if n_new > len(points_mm):
+        raise ValueError(f"{n_total} patches asked for but the wall holds {len(points_mm)} samples")
+    pts = points_mm.astype(np.float64)
+    if len(fixed_mm):
+        d2 = cKDTree(fixed_mm).query(pts)[0] ** 2
+        first = int(np.argmax(d2))
+    else:
+        first = 0
+        d2 = np.full(len(pts), np.inf)
+    chosen = [first]
+    d2 = np.minimum(d2, np.sum((pts - pts[first]) ** 2, axis=1))
+    for _ in range(n_new - 1):
+        nxt = int(np.argmax(d2))
+        chosen.append(nxt)
+        np.minimum(d2, np.sum((pts - pts[nxt]) ** 2, axis=1), out=d2)
+    return np.asarray(chosen)
+
+
+def edge_graph(vertices: np.ndarray, faces: np.ndarray):
+    """Sparse (V, V) graph of mesh edges weighted by their length in mm."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    w = np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1)
+    n = len(vertices)
+    g = coo_matrix((np.concatenate([w, w]), (np.concatenate([e[:, 0], e[:, 1]]),
+                                             np.concatenate([e[:, 1], e[:, 0]]))), shape=(n, n))
+    return g.tocsr(), float(w.max())
+
+
+def geodesic_patches(vertices: np.ndarray, faces: np.ndarray, samples: SurfaceSamples,
+                     anchors_mm: np.ndarray, radius_mm: float) -> Patches:
+    """The samples within ``radius_mm`` (along the wall) of each (P, 3) anchor on the mesh.
+
+    A sample's distance is the smallest over its face's corners of (corner's Dijkstra distance
+    + straight step to the sample): exact on flat faces, an upper bound elsewhere. Dijkstra
+    along edges overestimates geodesics by a few percent on an irregular mesh.
+    """
+    graph, max_edge = edge_graph(vertices, faces)
+    vtree = cKDTree(vertices)
+    source = vtree.query(anchors_mm)[1]
+    stree = cKDTree(samples.points_mm)
+    # Geodesic >= Euclidean: only samples in the Euclidean ball can be in the patch.
+    candidates = stree.query_ball_point(anchors_mm, radius_mm + 1e-9)
+    corners = faces[samples.triangles]                                   # (N, 3)
+    step = np.linalg.norm(samples.points_mm[:, None] - vertices[corners], axis=2)
+    index, dist, offsets = [], [], [0]
+    for start in range(0, len(anchors_mm), DIJKSTRA_CHUNK):
+        chunk = source[start:start + DIJKSTRA_CHUNK]
+        d_vertex = dijkstra(graph, directed=False, indices=chunk, limit=radius_mm + 2 * max_edge)
+        for row, i in enumerate(range(start, start + len(chunk))):
+            cand = np.asarray(candidates[i], int)
+            # Measured from the anchor's nearest vertex: off by at most half an edge.
+            d = np.min(d_vertex[row][corners[cand]] + step[cand], axis=1)
+            inside = d <= radius_mm
+            index.append(cand[inside])
+            dist.append(d[inside])
+            offsets.append(offsets[-1] + int(np.count_nonzero(inside)))
+    return Patches(anchors_mm=np.asarray(anchors_mm, float), sample_index=np.concatenate(index),
+                   geodesic_mm=np.concatenate(dist), offsets=np.asarray(offsets, np.int64))

@@ -1,0 +1,179 @@
+"""`extract_ctc`: from a CT volume to the CTC folder (colon.ply, patches, preview, ctc.json)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from colonmatch.ctc.annotations import Annotations, read_annotations
+from colonmatch.ctc.labels import label_patches
+from colonmatch.ctc.patches import farthest_point_centres, geodesic_patches
+from colonmatch.ctc.preview import write_preview
+from colonmatch.ctc.sampling import poisson_disk_samples
+from colonmatch.ctc.segment import segment_lumen
+from colonmatch.ctc.settings import CTCSettings
+from colonmatch.ctc.store import PatchSet, write_patches
+from colonmatch.ctc.surface import extract_surface
+from colonmatch.errors import InputError
+from colonmatch.io.atomic import atomic_dir
+from colonmatch.io.ct import CTVolume, read_ct
+
+# An annotated polyp farther than this from the wall (beyond its own diameter) is not on this
+# colon: wrong frame (RAS instead of LPS?) or wrong case.
+POLYP_OFF_WALL_MM = 5.0
+
+
+@dataclasses.dataclass(frozen=True)
+class PolypPatch:
+    """Where an annotated polyp landed: its patch, and how far the wall is from the annotation
+    (the polyp's height for a base centre, about 0 for a point picked on the surface)."""
+
+    polyp_id: int
+    patch_id: int
+    center_mm: tuple[float, float, float]
+    wall_distance_mm: float
+
+
+@dataclasses.dataclass(frozen=True)
+class CTCResult:
+    """What `extract_ctc` wrote and measured."""
+
+    out_dir: Path
+    patches: PatchSet
+    lumen_volume_ml: float
+    n_triangles: int
+    area_mm2: float
+    polyps: tuple[PolypPatch, ...]
+    timings_s: dict
+
+
+def extract_ctc(ct: str | Path | CTVolume, out_dir: str | Path, *, settings: CTCSettings = CTCSettings(),
+                annotations: str | Path | Annotations | None = None, seed_point_mm=None,
+                overwrite: bool = False) -> CTCResult:
+    """Segment the colon of ``ct``, mesh its wall and cut ``settings.n_patches`` patches.
+
+    Args:
+        ct: a DICOM series folder, a .nii/.nii.gz/.mha/.mhd/.nrrd file, or a CTVolume.
+        out_dir: the CTC folder to write; it appears only when everything succeeded.
+        annotations: polyps (CSV or truth.json path, or Annotations) in CT physical mm.
+        seed_point_mm: (3,) a point in the colon's air, when it is not the largest gas volume.
+
+    Raises:
+        InputError: bad input, naming the file and the problem; nothing is written then.
+    """
+    timings: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        timings[name] = round(now - clock, 3)
+        clock = now
+
+    settings.check()
+    source = str(ct) if isinstance(ct, (str, Path)) else "CT volume"
+    if isinstance(annotations, (str, Path)):
+        annotations = read_annotations(annotations)
+    with atomic_dir(out_dir, overwrite=overwrite) as tmp:
+        volume = read_ct(ct) if isinstance(ct, (str, Path)) else ct
+        lap("read")
+        # Step 1: the lumen, apart from outside air and other gas.
+        lumen = segment_lumen(volume, settings=settings, seed_point_mm=seed_point_mm, source=source)
+        lap("segment")
+        # Step 2: its wall as a mesh in physical mm, normals into the lumen.
+        surface = extract_surface(volume, lumen, settings=settings)
+        mesh = surface.mesh
+        V, F = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+        lap("surface")
+        # Step 3: even samples on the wall; centres at the polyps, then farthest-point.
+        samples = poisson_disk_samples(V, F, np.asarray(mesh.vertex_normals),
+                                       spacing_mm=settings.point_spacing_mm,
+                                       rng=np.random.default_rng(settings.seed))
+        polyp_ids, polyp_centres, polyp_anchors, wall_dist = _polyp_anchors(mesh, annotations)
+        if settings.n_patches > len(samples.points_mm) + len(polyp_ids):
+            raise InputError(source, f"the colon wall ({surface.area_mm2:.0f} mm^2) is too small for "
+                             f"{settings.n_patches} patches")
+        if len(polyp_ids) > settings.n_patches:
+            raise InputError("--patches", f"{settings.n_patches} patches cannot hold the "
+                             f"{len(polyp_ids)} annotated polyps")
+        picked = farthest_point_centres(samples.points_mm, polyp_anchors, settings.n_patches)
+        anchors = np.concatenate([polyp_anchors, samples.points_mm[picked]])
+        # Step 4: geodesic patches and their labels.
+        cut = geodesic_patches(V, F, samples, anchors, settings.patch_radius_mm)
+        rows = [cut.sample_index[a:b] for a, b in zip(cut.offsets[:-1], cut.offsets[1:], strict=True)]
+        dists = [cut.geodesic_mm[a:b] for a, b in zip(cut.offsets[:-1], cut.offsets[1:], strict=True)]
+        ids = np.concatenate([polyp_ids, np.full(len(picked), -1, np.int64)])
+        labels = label_patches(anchors, [samples.points_mm[r] for r in rows], [samples.normals[r] for r in rows],
+                               dists, ids, annotations, settings=settings)
+        points = samples.points_mm[cut.sample_index]
+        normals = samples.normals[cut.sample_index]
+        mean_n = np.add.reduceat(normals, cut.offsets[:-1], axis=0) if len(normals) else np.zeros((0, 3))
+        mean_n /= np.maximum(np.linalg.norm(mean_n, axis=1, keepdims=True), 1e-12)
+        # A polyp patch is centred on the annotated point itself, as the report gives it.
+        centres = anchors.copy()
+        centres[:len(polyp_ids)] = polyp_centres
+        patches = PatchSet(centers_mm=centres, normals=mean_n, labels=labels, polyp_ids=ids,
+                           offsets=cut.offsets, points_mm=points.astype(np.float32),
+                           all_point_normals=normals.astype(np.float32),
+                           radius_mm=float(settings.patch_radius_mm), settings_json=settings.to_json())
+        lap("patches")
+        polyps = tuple(PolypPatch(int(p), i, tuple(float(v) for v in polyp_centres[i]), float(wall_dist[i]))
+                       for i, p in enumerate(polyp_ids))
+        _write(tmp, mesh, patches, volume, lumen, surface, polyps, source, settings, timings)
+        lap("write")
+    return CTCResult(out_dir=Path(out_dir), patches=patches, lumen_volume_ml=lumen.volume_ml,
+                     n_triangles=len(F), area_mm2=surface.area_mm2, polyps=polyps, timings_s=timings)
+
+
+def _polyp_anchors(mesh, annotations: Annotations | None):
+    """Polyp ids (K,), annotated centres (K, 3), nearest wall points (K, 3), distances (K,)."""
+    import open3d as o3d
+
+    if annotations is None or not annotations.polyps:
+        z = np.zeros((0, 3))
+        return np.zeros(0, np.int64), z, z, np.zeros(0)
+    ids = np.array([p.polyp_id for p in annotations.polyps], np.int64)
+    centres = np.array([p.center_mm for p in annotations.polyps], float)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    anchors = scene.compute_closest_points(o3d.core.Tensor(centres.astype(np.float32)))["points"].numpy()
+    dist = np.linalg.norm(anchors - centres, axis=1)
+    for p, d in zip(annotations.polyps, dist, strict=True):
+        if d > p.diameter_mm + POLYP_OFF_WALL_MM:
+            raise InputError(annotations.source, f"polyp {p.polyp_id} at {np.round(p.center_mm, 1).tolist()} mm "
+                             f"is {d:.1f} mm from the colon wall: annotations must be in the CT's physical "
+                             "frame (LPS mm), as a DICOM viewer shows it")
+    return ids, centres, anchors.astype(float), dist
+
+
+def _write(tmp: Path, mesh, patches: PatchSet, volume: CTVolume, lumen, surface, polyps, source: str,
+           settings: CTCSettings, timings: dict) -> None:
+    import open3d as o3d
+
+    if not o3d.io.write_triangle_mesh(str(tmp / "colon.ply"), mesh, write_ascii=False):
+        raise OSError(f"could not write {tmp / 'colon.ply'}")
+    write_patches(tmp, patches)
+    write_preview(tmp / "preview.png", np.asarray(mesh.vertices), patches.centers_mm, patches.labels,
+                  title=f"{Path(source).name}: {len(patches)} patches, lumen {lumen.volume_ml:.0f} ml")
+    n_points = patches.n_points
+    report = {
+        "source": Path(source).name,
+        "settings": dataclasses.asdict(settings),
+        "ct": {"shape_xyz": list(volume.shape_xyz), "spacing_xyz": volume.spacing_xyz.tolist(),
+               "origin_xyz": volume.origin_xyz.tolist(), "direction": volume.direction.ravel().tolist()},
+        "lumen": {"volume_ml": lumen.volume_ml, "air_hu": lumen.air_hu, "wall_hu": lumen.wall_hu,
+                  "internal_air_components": lumen.n_air_components},
+        "mesh": {"triangles_marching_cubes": surface.n_triangles_marching_cubes,
+                 "triangles": len(mesh.triangles), "vertices": len(mesh.vertices), "area_mm2": surface.area_mm2},
+        "patches": {"count": len(patches), "radius_mm": patches.radius_mm,
+                    "labels": {k: int(np.count_nonzero(patches.labels == k)) for k in ("polyp", "fold", "wall")},
+                    "points_min": int(n_points.min()), "points_median": float(np.median(n_points)),
+                    "points_max": int(n_points.max())},
+        "polyps": [dataclasses.asdict(p) for p in polyps],
+        "timings_s": timings,
+    }
+    (tmp / "ctc.json").write_text(json.dumps(report, indent=2) + "\n")

@@ -1,0 +1,62 @@
+"""Settings of the CTC stage: one frozen dataclass, saved with every result (ctc.json)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+
+@dataclasses.dataclass(frozen=True)
+class CTCSettings:
+    """Everything that shapes the CTC surface and its patches. HU, mm, counts.
+
+    Attributes:
+        air_threshold_hu: voxels below it are air when segmenting (published CTC pipelines
+            use about -800 HU).
+        surface_level_hu: marching-cubes level, the half-way level between air (-1000) and
+            the wall (about 0): the partial-volume edge sits there.
+        n_patches: patches over the wall, polyp patches included (paper: 370).
+        patch_radius_mm: geodesic radius of a patch; the default is the wall an OC sweep
+            around a polyp reconstructs (measured on the paper phantom, see README of the
+            stage in ``colonmatch/ctc/__init__.py``).
+        point_spacing_mm: Poisson-disk radius of the patch points (the even resampling).
+        target_triangles: the mesh is decimated to this size when marching cubes gives more.
+        taubin_iterations: Taubin smoothing passes (lambda 0.5, mu -0.53); 0 disables it.
+        min_lumen_ml: a smaller internal air component is not a distended colon.
+        fold_curvature_per_mm: without fold annotations, a patch is a fold when the surface
+            at its centre bends away from the lumen more sharply than this (1 / crest radius).
+        fold_match_mm: with fold annotations, how far along the colon (arc length) a patch
+            centre may sit from a fold's ridge and still be that fold.
+        seed: seeds the surface sampling; the same seed gives the same bytes.
+    """
+
+    air_threshold_hu: float = -800.0
+    surface_level_hu: float = -500.0
+    n_patches: int = 370
+    patch_radius_mm: float = 20.0
+    point_spacing_mm: float = 1.0
+    target_triangles: int = 300_000
+    taubin_iterations: int = 5
+    min_lumen_ml: float = 0.5
+    fold_curvature_per_mm: float = 0.12
+    fold_match_mm: float = 5.0
+    seed: int = 0
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+
+    def check(self) -> None:
+        """Raise :class:`InputError` for values no run can use, naming the setting."""
+        from colonmatch.errors import InputError
+
+        if not self.air_threshold_hu < self.surface_level_hu:
+            raise InputError("--air-threshold", f"air threshold {self.air_threshold_hu} HU must lie "
+                             f"below the surface level {self.surface_level_hu} HU")
+        if self.n_patches < 1:
+            raise InputError("--patches", f"need at least one patch, got {self.n_patches}")
+        if not self.patch_radius_mm > 0:
+            raise InputError("--patch-radius", f"must be > 0 mm, got {self.patch_radius_mm}")
+        if not self.point_spacing_mm > 0 or self.point_spacing_mm >= self.patch_radius_mm:
+            raise InputError("point_spacing_mm", f"must be in (0, patch radius), got {self.point_spacing_mm}")
+        if self.target_triangles < 1000 or self.taubin_iterations < 0:
+            raise InputError("settings", "target_triangles must be >= 1000 and taubin_iterations >= 0")

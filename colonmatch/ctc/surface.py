@@ -1,0 +1,103 @@
+"""The colon surface: marching cubes at the half-way level, in CT physical mm (LPS).
+
+The iso-surface is taken where the HU field crosses ``surface_level_hu`` (linear interpolation
+along voxel edges: sub-voxel), only inside the lumen's region so that other air (outside,
+lungs, stray gas) leaves no surface. Vertices go from array order (z, y, x) to index order
+(x, y, z), then through the CT's own index-to-physical map (origin + direction @ spacing),
+which is the one map every other stage uses.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from colonmatch.ctc.segment import Lumen
+from colonmatch.ctc.settings import CTCSettings
+from colonmatch.io.ct import CTVolume
+
+# Pieces of surface smaller than this are stray fragments, not colon (mm^2); a 5 mm polyp
+# head cut off from its stalk at the air threshold still has about 80 mm^2.
+MIN_PIECE_AREA_MM2 = 10.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Surface:
+    """The colon wall: an Open3D ``TriangleMesh`` with vertex normals into the lumen.
+
+    Attributes:
+        mesh: open3d.geometry.TriangleMesh in CT physical mm.
+        n_triangles_marching_cubes: size before cleaning, smoothing and decimation.
+        area_mm2: surface area of ``mesh``.
+    """
+
+    mesh: object
+    n_triangles_marching_cubes: int
+    area_mm2: float
+
+
+def extract_surface(ct: CTVolume, lumen: Lumen, *, settings: CTCSettings = CTCSettings()) -> Surface:
+    """Marching cubes, cleaning, Taubin smoothing, decimation, normals into the lumen."""
+    import open3d as o3d
+    from skimage import measure
+
+    level = settings.surface_level_hu
+    hu = ct.hu_zyx[lumen.box_zyx]
+    # Outside the region, tissue (air -1000 HU mirrored about the level): the level is then
+    # crossed only at the colon's own wall.
+    field = np.where(lumen.region_zyx, hu, np.float32(2 * level + 1000.0))
+    field = field.astype(np.float32, copy=False)
+    # Unit spacing: vertices in continuous index units, mapped to mm by the CT's own map below
+    # (the same as passing the reversed spacing, but direction is applied in one place).
+    verts_zyx, faces, normals_zyx, _ = measure.marching_cubes(
+        field, level, gradient_direction="descent", allow_degenerate=False)
+    del field
+    offset_zyx = np.array([s.start for s in lumen.box_zyx], float)
+    verts_mm = ct.index_to_physical((verts_zyx + offset_zyx)[:, ::-1])
+    # The returned normals are HU gradients in index space, pointing down the gradient (into
+    # the air); a gradient maps to physical space by the inverse transpose of the index map.
+    A = ct.direction * ct.spacing_xyz
+    into_lumen = normals_zyx[:, ::-1] @ np.linalg.inv(A)
+    faces = _orient(verts_mm, faces, into_lumen)
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(verts_mm),
+                                     o3d.utility.Vector3iVector(faces.astype(np.int32)))
+    n_mc = len(faces)
+    del verts_zyx, normals_zyx, verts_mm, faces, into_lumen
+    mesh = _clean(mesh)
+    if settings.taubin_iterations > 0:
+        mesh = mesh.filter_smooth_taubin(number_of_iterations=settings.taubin_iterations)
+    if len(mesh.triangles) > settings.target_triangles:
+        mesh = mesh.simplify_quadric_decimation(target_number_of_triangles=settings.target_triangles)
+        mesh = _clean(mesh)
+    mesh.compute_triangle_normals()
+    mesh.compute_vertex_normals()
+    return Surface(mesh=mesh, n_triangles_marching_cubes=n_mc, area_mm2=float(mesh.get_surface_area()))
+
+
+def _orient(verts: np.ndarray, faces: np.ndarray, into_lumen: np.ndarray) -> np.ndarray:
+    """Wind every face so that its normal points into the lumen.
+
+    Marching cubes winds all faces alike, but a direction matrix with det < 0 (a flipped axis)
+    and the z,y,x to x,y,z swap each mirror the winding, so it is checked, not assumed.
+    """
+    tri = verts[faces]
+    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    agree = np.einsum("ij,ij->i", face_n, into_lumen[faces].sum(1))
+    if np.count_nonzero(agree < 0) > np.count_nonzero(agree > 0):
+        faces = faces[:, [0, 2, 1]]
+    return faces
+
+
+def _clean(mesh):
+    """Remove duplicates, degenerate faces and stray fragments (pieces under MIN_PIECE_AREA_MM2)."""
+    mesh.remove_duplicated_vertices()
+    mesh.remove_degenerate_triangles()
+    mesh.remove_duplicated_triangles()
+    clusters, counts, areas = mesh.cluster_connected_triangles()
+    clusters, areas = np.asarray(clusters), np.asarray(areas)
+    small = areas[clusters] < MIN_PIECE_AREA_MM2
+    if small.any():
+        mesh.remove_triangles_by_mask(small)
+    mesh.remove_unreferenced_vertices()
+    return mesh
