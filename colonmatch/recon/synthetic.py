@@ -99,3 +99,80 @@ def sideways_poses(n: int, step_mm: float, *, look_dist_mm: float = 30.0) -> np.
     xs = (np.arange(n) - (n - 1) / 2) * step_mm
     return np.stack([look_at(np.array([x, 0, 0]), np.array([x, 0, look_dist_mm]),
                              np.array([0.0, -1.0, 0.0])) for x in xs])
+
+
+_SCENES: dict = {}
+
+
+@dataclasses.dataclass(frozen=True)
+class MeshScene:
+    """A triangle mesh with a procedural 3D texture (sum of random sinusoids), ray-cast."""
+
+    vertices: np.ndarray
+    triangles: np.ndarray
+    freqs: np.ndarray
+    phases: np.ndarray
+    amps: np.ndarray
+
+    def _cast(self, K: np.ndarray, T_world_cam: np.ndarray, size: tuple[int, int],
+              ss: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        import open3d as o3d
+
+        scene = _SCENES.get(id(self))
+        if scene is None:
+            scene = o3d.t.geometry.RaycastingScene()
+            scene.add_triangles(o3d.core.Tensor(self.vertices.astype(np.float32)),
+                                o3d.core.Tensor(self.triangles.astype(np.uint32)))
+            _SCENES.clear()
+            _SCENES[id(self)] = scene
+        w, h = size
+        v, u = np.mgrid[0:h * ss, 0:w * ss].astype(np.float64)
+        u, v = (u + 0.5) / ss - 0.5, (v + 0.5) / ss - 0.5
+        d_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+        d_w = d_cam @ T_world_cam[:3, :3].T
+        o_w = np.broadcast_to(T_world_cam[:3, 3], d_w.shape)
+        rays = np.concatenate([o_w, d_w], -1).reshape(-1, 6).astype(np.float32)
+        t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().reshape(h * ss, w * ss)
+        t[~np.isfinite(t)] = np.nan
+        return t, o_w + d_w * t[..., None]  # t is z-depth since d_cam has z = 1
+
+    def render(self, K: np.ndarray, T_world_cam: np.ndarray, size: tuple[int, int], *,
+               gain: float = 1.0, vignette: float = 0.0, ss: int = 2) -> np.ndarray:
+        """(H, W) uint8 image, ``ss``×``ss`` supersampled."""
+        w, h = size
+        _, X = self._cast(K, T_world_cam, size, ss)
+        tex = 128.0 + np.sin(np.nan_to_num(X) @ self.freqs.T + self.phases) @ self.amps
+        tex = np.where(np.isnan(X[..., 0]), 0.0, tex)
+        img = tex.reshape(h, ss, w, ss).mean(axis=(1, 3))
+        if vignette:
+            v, u = np.mgrid[0:h, 0:w]
+            r2 = ((u - K[0, 2]) / w) ** 2 + ((v - K[1, 2]) / h) ** 2
+            img = img * (1.0 - vignette * r2 / 0.5)
+        return np.clip(img * gain, 0, 255).astype(np.uint8)
+
+    def depth(self, K: np.ndarray, T_world_cam: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+        """(H, W) float32 true z-depth at pixel centres (NaN = no hit)."""
+        return self._cast(K, T_world_cam, size, 1)[0].astype(np.float32)
+
+
+def bumpy_scene(*, seed: int, distance_mm: float = 30.0, bump_mm: float = 4.0,
+                extent_mm: float = 120.0, n: int = 241, wavelength_mm: float = 2.5) -> MeshScene:
+    """A bumpy wall (height field facing −z) ``distance_mm`` ahead of the origin."""
+    rng = np.random.default_rng(seed)
+    xs = np.linspace(-extent_mm / 2, extent_mm / 2, n)
+    X, Y = np.meshgrid(xs, xs)
+    Z = distance_mm + bump_mm * (np.sin(X / 9.0 + 1.0) * np.cos(Y / 7.0)
+                                 + 0.5 * np.sin((X + Y) / 5.0))
+    verts = np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
+    i = np.arange(n - 1)
+    a = (i[:, None] * n + i[None, :]).ravel()
+    tris = np.concatenate([np.column_stack([a, a + 1, a + n]),
+                           np.column_stack([a + 1, a + n + 1, a + n])])
+    m = 40
+    dirs = rng.standard_normal((m, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    wl = wavelength_mm * np.exp(rng.uniform(0, np.log(8.0), m))
+    freqs = dirs * (2 * np.pi / wl)[:, None]
+    amps = 60.0 / np.sqrt(m) * (wl / wl.max()) ** 0.3 * rng.uniform(0.5, 1.0, m)
+    return MeshScene(vertices=verts, triangles=tris, freqs=freqs,
+                     phases=rng.uniform(0, 2 * np.pi, m), amps=amps)

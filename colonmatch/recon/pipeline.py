@@ -1,0 +1,185 @@
+"""`reconstruct`: frames → (tracking) → plane sweep per reference frame → fused cloud."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+
+from colonmatch.errors import InputError
+from colonmatch.io.atomic import atomic_dir
+from colonmatch.io.intrinsics import Intrinsics, read_intrinsics
+from colonmatch.io.trajectory import read_tum, write_tum
+from colonmatch.recon.frames import FrameSettings, Frames, load_frames
+from colonmatch.recon.fusion import FusionSettings, fuse_depth_maps
+from colonmatch.recon.planesweep import DepthMap, SweepSettings, plane_sweep
+from colonmatch.recon.tracking import (
+    TrackingSettings,
+    check_parallax,
+    estimate_depth_range,
+    track_camera,
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class ReconSettings:
+    """All reconstruction settings; defaults are the paper's configuration.
+
+    Attributes:
+        ref_stride: a depth map every ``ref_stride`` frames.
+        depth_margin: the estimated range is widened to near / m, far · m.
+        seed: seeds every random step (RANSAC, outlier removal).
+    """
+
+    frames: FrameSettings = FrameSettings()
+    tracking: TrackingSettings = TrackingSettings()
+    sweep: SweepSettings = SweepSettings()
+    fusion: FusionSettings = FusionSettings()
+    ref_stride: int = 4
+    depth_margin: float = 1.3
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class ReconResult:
+    """Attributes:
+        cloud: fused Open3D PointCloud (world frame of the poses, normals toward the cameras).
+        T_world_cam: (N, 4, 4) poses of every frame (given or tracked).
+        depth: reference frame index → (H, W) float32 depth (NaN = none).
+        intrinsics: pinhole intrinsics of the processed frames.
+        depth_range: (near, far) of the sweep.
+        tracked: True when the poses come from monocular tracking (scale free).
+        timings_s: seconds per stage.
+        out_dir: where the files were written.
+    """
+
+    cloud: o3d.geometry.PointCloud
+    T_world_cam: np.ndarray
+    depth: dict[int, np.ndarray]
+    intrinsics: Intrinsics
+    depth_range: tuple[float, float]
+    tracked: bool
+    timings_s: dict[str, float]
+    out_dir: Path
+
+
+def reference_frames(n_frames: int, stride: int) -> list[int]:
+    return list(range(0, n_frames, max(1, stride)))
+
+
+def view_indices(ref: int, n_frames: int, n_views: int) -> list[int]:
+    """The n_views − 1 frames nearest to ``ref`` (both sides, shifted at the ends)."""
+    n_other = min(n_views - 1, n_frames - 1)
+    lo = max(0, min(ref - n_other // 2, n_frames - 1 - n_other))
+    return [i for i in range(lo, lo + n_other + 1) if i != ref][:n_other]
+
+
+def _read_poses(poses, n_frames: int) -> tuple[np.ndarray, np.ndarray | None, str]:
+    if isinstance(poses, (str, Path)):
+        stamps, T = read_tum(poses)
+        name = str(poses)
+    else:
+        T, stamps, name = np.asarray(poses, dtype=np.float64), None, "poses"
+        if T.ndim != 3 or T.shape[1:] != (4, 4) or not np.all(np.isfinite(T)):
+            raise InputError(name, f"expected finite (N, 4, 4) T_world_cam, got {T.shape}")
+    if len(T) != n_frames:
+        raise InputError(name, f"{len(T)} poses for {n_frames} frames")
+    return T, stamps, name
+
+
+def reconstruct(frames, intrinsics: Intrinsics | str | Path, out_dir: str | Path, *,
+                poses: np.ndarray | str | Path | None = None,
+                settings: ReconSettings = ReconSettings(), overwrite: bool = False,
+                callback=None) -> ReconResult:
+    """Dense reconstruction of a colonoscope sweep (Roth et al. 2014, Sec. 2.2).
+
+    Args:
+        frames: a video file, an image folder, (N, H, W[, 3]) uint8 frames or :class:`Frames`.
+        intrinsics: of the full-resolution frames (or a JSON path).
+        out_dir: receives cloud.ply, poses.txt, depth/NNNNNN.npy, reconstruction.json.
+        poses: T_world_cam per frame, (N, 4, 4) or a TUM file; None = track the camera.
+        callback: called as ``callback(ref_index, DepthMap)`` after each depth map.
+
+    Raises:
+        InputError: bad frames, intrinsics, poses or output folder; nothing is written.
+    """
+    out_dir = Path(out_dir)
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not overwrite:
+        raise InputError(out_dir, "output folder exists and is not empty "
+                         "(pass --overwrite to replace it)")
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    k_full = intrinsics if isinstance(intrinsics, Intrinsics) else read_intrinsics(intrinsics)
+    fr: Frames = load_frames(frames, k_full, settings=settings.frames)
+    K = fr.intrinsics.K
+    timings["frames"] = time.perf_counter() - t0
+
+    # Poses: given (EM tracker, SLAM, ground truth) or tracked from the frames.
+    t0 = time.perf_counter()
+    points_world = None
+    stamps = None
+    if poses is None:
+        tr = track_camera(fr, settings=settings.tracking, seed=settings.seed)
+        T_world_cam, points_world = tr.T_world_cam, tr.points_world
+    else:
+        T_world_cam, stamps, pose_name = _read_poses(poses, len(fr))
+        check_parallax(T_world_cam, source=pose_name)
+    timings["tracking"] = time.perf_counter() - t0
+
+    refs = reference_frames(len(fr), settings.ref_stride)
+    if settings.sweep.depth_range is not None:
+        depth_range = settings.sweep.depth_range
+    else:
+        near, far = estimate_depth_range(fr, T_world_cam, refs, points_world=points_world,
+                                         seed=settings.seed)
+        depth_range = (near / settings.depth_margin, far * settings.depth_margin)
+
+    # One plane sweep per reference frame with its neighbouring views.
+    t0 = time.perf_counter()
+    depth: dict[int, np.ndarray] = {}
+    for r in refs:
+        views = view_indices(r, len(fr), settings.sweep.n_views)
+        T_view_ref = np.stack([np.linalg.inv(T_world_cam[v]) @ T_world_cam[r] for v in views])
+        dm: DepthMap = plane_sweep(fr.gray[r], [fr.gray[v] for v in views], K, T_view_ref,
+                                   settings=settings.sweep, depth_range=depth_range,
+                                   ref_mask=fr.specular[r])
+        depth[r] = dm.depth
+        if callback is not None:
+            callback(r, dm)
+    timings["plane_sweep"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    fused = fuse_depth_maps([depth[r] for r in refs], T_world_cam[refs], K,
+                            settings=settings.fusion, seed=settings.seed)
+    timings["fusion"] = time.perf_counter() - t0
+    if len(fused.cloud.points) == 0:
+        raise InputError(fr.source, "no pixel passed the depth checks: nothing to reconstruct "
+                         "(too little texture, motion or overlap)")
+
+    with atomic_dir(out_dir, overwrite=overwrite) as tmp:
+        o3d.io.write_point_cloud(str(tmp / "cloud.ply"), fused.cloud)
+        write_tum(tmp / "poses.txt", stamps if stamps is not None
+                  else np.arange(len(fr), dtype=float), T_world_cam)
+        (tmp / "depth").mkdir()
+        for r, d in depth.items():
+            np.save(tmp / "depth" / f"{r:06d}.npy", d.astype(np.float32))
+        info = {
+            "source": fr.source,
+            "settings": dataclasses.asdict(settings),
+            "intrinsics": fr.intrinsics.to_json(),
+            "poses": "tracked" if poses is None else str(poses if isinstance(poses, (str, Path))
+                                                         else "given"),
+            "depth_range": list(depth_range),
+            "reference_frames": refs,
+            "n_points": len(fused.cloud.points),
+            "voxel_size": fused.voxel_size,
+            "timings_s": timings,
+        }
+        (tmp / "reconstruction.json").write_text(json.dumps(info, indent=2) + "\n")
+    return ReconResult(cloud=fused.cloud, T_world_cam=T_world_cam, depth=depth,
+                       intrinsics=fr.intrinsics, depth_range=tuple(depth_range),
+                       tracked=poses is None, timings_s=timings, out_dir=out_dir)
