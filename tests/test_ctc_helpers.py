@@ -70,7 +70,7 @@ def rotation(axis, angle_rad: float) -> np.ndarray:
 
 
 def make_volume(torus: Torus, *, spacing_xyz=(0.7, 0.8, 1.0), direction=np.eye(3), blur_mm: float = 0.7,
-                noise_hu: float = 15.0, seed: int = 0, body_radius_mm: float = 38.0, bubble: bool = True,
+                noise_hu: float = 15.0, seed: int = 0, body_radius_mm: float = 38.0, bubble_radius_mm: float = 5.0,
                 margin_mm: float = 3.0) -> CTVolume:
     """A CTVolume around ``torus`` whose grid axes are ``direction``'s columns.
 
@@ -91,12 +91,18 @@ def make_volume(torus: Torus, *, spacing_xyz=(0.7, 0.8, 1.0), direction=np.eye(3
     d = torus.signed_distance(p)
     q = (p - torus.centre_mm) @ direction          # image-axis coordinates about the centre
     d = np.minimum(d, body_radius_mm - np.hypot(q[:, 0], q[:, 1]))   # outside air
-    if bubble:   # stray gas in the body, in the hole of the ring
-        d = np.minimum(d, np.linalg.norm(q, axis=1) - 5.0)
+    if bubble_radius_mm > 0:   # stray gas in the body, in the hole of the ring
+        d = np.minimum(d, np.linalg.norm(q, axis=1) - bubble_radius_mm)
     rng = np.random.default_rng(seed)
     hu = AIR_HU + (WALL_HU - AIR_HU) * ndtr(d / blur_mm) + rng.normal(0.0, noise_hu, len(d))
     hu_zyx = hu.reshape(tuple(shape_xyz[::-1])).astype(np.float32)
     return CTVolume(hu_zyx=hu_zyx, spacing_xyz=spacing, origin_xyz=origin, direction=direction)
+
+
+def ring_centerline(torus: Torus, step_mm: float = 1.0) -> np.ndarray:
+    """(K, 3) the torus's centre circle from angle 0, in ``step_mm`` steps (not closed)."""
+    phi = np.arange(0.0, 2 * np.pi * torus.R_mm, step_mm) / torus.R_mm
+    return torus.centre_mm + torus.R_mm * np.stack([np.cos(phi), np.sin(phi), np.zeros_like(phi)], -1)
 
 
 def true_distance_mm(torus: Torus, points_mm: np.ndarray) -> np.ndarray:
