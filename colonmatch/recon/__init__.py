@@ -4,7 +4,7 @@ Entry point: :func:`reconstruct`. The stages are usable on their own:
 :func:`load_frames`, :func:`track_camera`, :func:`plane_sweep`, :func:`fuse_depth_maps`.
 """
 
-from colonmatch.recon.frames import FrameSettings, Frames, load_frames
+from colonmatch.recon.frames import Frames, FrameSettings, load_frames
 from colonmatch.recon.fusion import FusionResult, FusionSettings, fuse_depth_maps
 from colonmatch.recon.pipeline import ReconResult, ReconSettings, reconstruct
 from colonmatch.recon.planesweep import DepthMap, SweepSettings, plane_sweep

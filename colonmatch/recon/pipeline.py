@@ -14,7 +14,7 @@ from colonmatch.errors import InputError
 from colonmatch.io.atomic import atomic_dir
 from colonmatch.io.intrinsics import Intrinsics, read_intrinsics
 from colonmatch.io.trajectory import read_tum, write_tum
-from colonmatch.recon.frames import FrameSettings, Frames, load_frames
+from colonmatch.recon.frames import Frames, FrameSettings, load_frames
 from colonmatch.recon.fusion import FusionSettings, fuse_depth_maps
 from colonmatch.recon.planesweep import DepthMap, SweepSettings, plane_sweep
 from colonmatch.recon.tracking import (

@@ -122,8 +122,18 @@ def local_std(image: np.ndarray, window: int) -> np.ndarray:
     return np.sqrt(np.maximum(var, 0.0))
 
 
+def _view_quad(Hinv: np.ndarray, w: int, h: int) -> np.ndarray | None:
+    """The view's image (one pixel in from the edge) in reference pixels (4, 2), or None
+    if it wraps behind the reference camera."""
+    corners = np.array([[1, 1, 1], [w - 2, 1, 1], [w - 2, h - 2, 1], [1, h - 2, 1]], float)
+    p = corners @ Hinv.T
+    if np.any(p[:, 2] <= 1e-9):
+        return None
+    return np.clip(p[:, :2] / p[:, 2:], -1e5, 1e5)
+
+
 def _covers(H: np.ndarray, w: int, h: int) -> bool:
-    """True when every reference pixel lands inside the view (no per-pixel mask needed)."""
+    """True when every reference pixel lands inside the view."""
     corners = np.array([[0, 0, 1], [w - 1, 0, 1], [0, h - 1, 1], [w - 1, h - 1, 1]], float)
     p = corners @ H.T
     if np.any(p[:, 2] <= 0):
@@ -133,10 +143,56 @@ def _covers(H: np.ndarray, w: int, h: int) -> bool:
                        & (uv[:, 1] <= h - 1)))
 
 
-def sweep_cost_volume(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray,
-                      T_view_ref: np.ndarray, depths: np.ndarray, *, cost: CostName = "variance",
-                      window: int = 7) -> np.ndarray:
-    """Aggregated cost for every plane.
+@dataclasses.dataclass(frozen=True)
+class SweepMinima:
+    """Per-pixel summary of the cost curve over the planes, kept while sweeping.
+
+    Attributes (all (H, W)): k best plane; c_best, c_left, c_right its cost and its
+    neighbours'; c_second the best other local minimum (inf if none); n_views the views
+    (reference included) that saw the pixel at the best plane.
+    """
+
+    k: np.ndarray
+    c_best: np.ndarray
+    c_left: np.ndarray
+    c_right: np.ndarray
+    c_second: np.ndarray
+    n_views: np.ndarray
+
+
+class _MinTracker:
+    """Running best / second-best local minimum of the cost curve, three planes at a time."""
+
+    def __init__(self, shape: tuple[int, int]):
+        self.m1 = np.full(shape, np.inf, np.float32)
+        self.m2 = np.full(shape, np.inf, np.float32)
+        self.k = np.zeros(shape, np.int16)
+        self.cl = np.zeros(shape, np.float32)
+        self.cr = np.zeros(shape, np.float32)
+        self.n = np.zeros(shape, np.uint8)
+
+    def offer(self, idx: int, left: np.ndarray, c: np.ndarray, right: np.ndarray,
+              n: np.ndarray, is_min: np.ndarray) -> None:
+        """Plane ``idx`` with cost ``c`` is a local minimum where ``is_min``."""
+        better = is_min & (c < self.m1)
+        second = is_min & ~better & (c < self.m2)
+        np.putmask(self.m2, better, self.m1)
+        np.putmask(self.m2, second, c)
+        np.putmask(self.m1, better, c)
+        np.putmask(self.k, better, idx)
+        np.putmask(self.cl, better, left)
+        np.putmask(self.cr, better, right)
+        np.putmask(self.n, better, n)
+
+    def result(self) -> SweepMinima:
+        return SweepMinima(k=self.k, c_best=self.m1, c_left=self.cl, c_right=self.cr,
+                           c_second=self.m2, n_views=self.n)
+
+
+def sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray, T_view_ref: np.ndarray,
+          depths: np.ndarray, *, cost: CostName = "variance", window: int = 7,
+          callback=None) -> SweepMinima:
+    """Sweep the planes and keep, per pixel, what the depth selection needs.
 
     Args:
         ref: (H, W) reference image, gray levels.
@@ -144,9 +200,7 @@ def sweep_cost_volume(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarra
         K: (3, 3) intrinsics shared by all images.
         T_view_ref: (V, 4, 4) reference-camera to view-camera transforms.
         depths: (P,) plane depths.
-
-    Returns:
-        (P, H, W) float32 window-aggregated cost (lower is better).
+        callback: ``callback(p, cost)`` with each plane's (H, W) aggregated cost.
     """
     h, w = ref.shape
     if cost == "zncc":
@@ -156,25 +210,34 @@ def sweep_cost_volume(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarra
     else:
         prep = [np.asarray(v, np.float32) for v in views]
         ref_img = np.asarray(ref, np.float32)
+    # H(d) = K R K⁻¹ + K t e_zᵀ K⁻¹ / d for every view at once.
+    K_inv = np.linalg.inv(K)
+    A = np.einsum("ij,vjk,kl->vil", K, T_view_ref[:, :3, :3], K_inv)
+    B = np.einsum("ij,vj,l->vil", K, T_view_ref[:, :3, 3], K_inv[2])
     ones = np.ones((h, w), np.uint8)
     warped = np.empty((h, w), np.float32)
-    valid = np.empty((h, w), np.uint8)
+    quad_mask = np.empty((h, w), np.uint8)
     S = np.empty((h, w), np.float32)
     Q = np.empty((h, w), np.float32)
-    N = np.empty((h, w), np.float32)
-    volume = np.empty((len(depths), h, w), np.float32)
+    N = np.empty((h, w), np.uint8)
+    Nf = np.empty((h, w), np.float32)
+    ref_sq = ref_img * ref_img
+    # Rolling cost planes (p − 2, p − 1, p) and view counts for the minima.
+    c_pp, c_p, c_cur = (np.empty((h, w), np.float32) for _ in range(3))
+    n_pp, n_p = np.empty((h, w), np.uint8), np.empty((h, w), np.uint8)
+    tracker = _MinTracker((h, w))
     for p, d in enumerate(depths):
-        # The reference is view 0 of eq. 1: it starts the sums.
+        Hs = A + B / d
+        H_invs = np.linalg.inv(Hs)
         if cost == "zncc":
             S.fill(0.0)
-            N.fill(0.0)
         else:
+            # The reference is view 0 of eq. 1: it starts the sums.
             np.copyto(S, ref_img)
-            cv2.multiply(ref_img, ref_img, dst=Q)
-            N.fill(1.0)
-        n_full = 0
-        for img, T in zip(prep, T_view_ref, strict=True):
-            H = plane_homography(K, K, T, d)
+            np.copyto(Q, ref_sq)
+        N.fill(0)
+        n_full = 1
+        for img, H, H_inv in zip(prep, Hs, H_invs, strict=True):
             cv2.warpPerspective(img, H, (w, h), dst=warped, flags=_WARP_FLAGS,
                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
             if _covers(H, w, h):
@@ -182,87 +245,79 @@ def sweep_cost_volume(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarra
                 cv2.accumulate(warped, S)
                 if cost != "zncc":
                     cv2.accumulateSquare(warped, Q)
-            else:
-                cv2.warpPerspective(ones, H, (w, h), dst=valid, flags=cv2.INTER_NEAREST
+                continue
+            # Partly outside the view: only pixels whose bilinear footprint lies inside count.
+            quad = _view_quad(H_inv, w, h)
+            if quad is None:
+                cv2.warpPerspective(ones, H, (w, h), dst=quad_mask, flags=cv2.INTER_NEAREST
                                     | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,
                                     borderValue=0)
-                cv2.accumulate(warped, S, mask=valid)
-                if cost != "zncc":
-                    cv2.accumulateSquare(warped, Q, mask=valid)
-                cv2.accumulate(valid, N)
-        if n_full:
-            N += n_full
+            else:
+                quad_mask.fill(0)
+                cv2.fillConvexPoly(quad_mask, np.rint(quad * 16).astype(np.int32), 1,
+                                   lineType=cv2.LINE_8, shift=4)
+            cv2.accumulate(warped, S, mask=quad_mask)
+            if cost != "zncc":
+                cv2.accumulateSquare(warped, Q, mask=quad_mask)
+            cv2.add(N, quad_mask, dst=N)
+        cv2.add(N, n_full, dst=N)
+        np.copyto(Nf, N)
         if cost == "zncc":
-            # 1 − mean_i ZNCC(ref, view_i): box(Î_ref · Σ_i Î_i) / N.
+            # 1 − mean_i ZNCC(ref, view_i) ≈ 1 − box(Î_ref · Σ_i Î_i) / (N − 1).
             cv2.multiply(S, ref_img, dst=S)
-            cv2.divide(S, np.maximum(N, 1.0), dst=S)
-            cv2.boxFilter(S, -1, (window, window), dst=volume[p], normalize=True,
+            cv2.divide(S, np.maximum(Nf - 1.0, 1.0), dst=S)
+            cv2.boxFilter(S, -1, (window, window), dst=c_cur, normalize=True,
                           borderType=cv2.BORDER_REFLECT)
-            cv2.subtract(1.0, volume[p], dst=volume[p])
+            cv2.subtract(1.0, c_cur, dst=c_cur)
         else:
             # eq. 1–2: ζ = (1/N) Σ I_i² − sᵀs, s = (1/N) Σ I_i.
-            cv2.divide(S, N, dst=S)
-            cv2.divide(Q, N, dst=Q)
+            cv2.divide(S, Nf, dst=S)
+            cv2.divide(Q, Nf, dst=Q)
             cv2.multiply(S, S, dst=S)
             cv2.subtract(Q, S, dst=Q)
-            cv2.boxFilter(Q, -1, (window, window), dst=volume[p], normalize=True,
+            cv2.boxFilter(Q, -1, (window, window), dst=c_cur, normalize=True,
                           borderType=cv2.BORDER_REFLECT)
-    return volume
+        if callback is not None:
+            callback(p, c_cur)
+        # Plane p − 1 is a local minimum where it is below both neighbours.
+        if p == 1:
+            tracker.offer(0, c_p, c_p, c_cur, n_p, c_p <= c_cur)
+        elif p >= 2:
+            tracker.offer(p - 1, c_pp, c_p, c_cur, n_p, (c_p < c_pp) & (c_p <= c_cur))
+        c_pp, c_p, c_cur = c_p, c_cur, c_pp
+        n_pp, n_p = n_p, n_pp
+        np.copyto(n_p, N)
+    last = len(depths) - 1
+    tracker.offer(last, c_pp, c_p, c_p, n_p, c_p < c_pp)
+    return tracker.result()
 
 
-def select_depth(volume: np.ndarray, depths: np.ndarray) -> tuple[np.ndarray, np.ndarray,
-                                                                  np.ndarray, np.ndarray]:
-    """Winner-take-all with parabola refinement in inverse depth.
+def select_depth(m: SweepMinima, depths: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                np.ndarray]:
+    """Winner-take-all depth refined by a parabola in inverse depth.
 
     Returns:
-        depth (H, W) refined, ratio (H, W) best / best-away cost, best cost (H, W),
-        interior (H, W) bool: the minimum is not at the first or last plane.
+        depth (H, W), ratio (H, W) best / second local minimum, interior (H, W) bool (the
+        minimum is not at the first or last plane).
     """
     n = len(depths)
-    k = np.argmin(volume, axis=0)
-    km, kp = np.clip(k - 1, 0, n - 1), np.clip(k + 1, 0, n - 1)
-    c0 = np.take_along_axis(volume, k[None], 0)[0]
-    cm = np.take_along_axis(volume, km[None], 0)[0]
-    cp = np.take_along_axis(volume, kp[None], 0)[0]
-    denom = cm - 2.0 * c0 + cp
+    denom = m.c_left - 2.0 * m.c_best + m.c_right
     with np.errstate(divide="ignore", invalid="ignore"):
-        delta = np.where(denom > 0, 0.5 * (cm - cp) / denom, 0.0)
+        delta = np.where(denom > 0, 0.5 * (m.c_left - m.c_right) / denom, 0.0)
     delta = np.clip(delta, -0.5, 0.5)
     inv = 1.0 / depths
-    inv_refined = inv[k] + delta * (inv[1] - inv[0])
-    # Ambiguity: the best other local minimum of the cost curve against the winner.
-    is_min = np.ones(volume.shape, bool)
-    np.less(volume[1:], volume[:-1], out=is_min[1:], where=True)
-    is_min[:-1] &= volume[:-1] <= volume[1:]
-    np.put_along_axis(is_min, k[None], False, 0)
-    c2 = np.where(is_min, volume, np.inf).min(axis=0)
+    inv_refined = inv[m.k] + delta * (inv[1] - inv[0])
     with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(np.isfinite(c2) & (c2 > 0), np.maximum(c0, 0.0) / c2,
-                         0.0).astype(np.float32)
-    interior = (k > 0) & (k < n - 1)
-    return (1.0 / inv_refined).astype(np.float32), ratio, c0, interior
-
-
-def view_count(depth: np.ndarray, K: np.ndarray, T_view_ref: np.ndarray) -> np.ndarray:
-    """(H, W) number of views (reference included) in which each pixel's point is inside."""
-    h, w = depth.shape
-    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
-    z = np.nan_to_num(depth, nan=1.0).astype(np.float64)
-    X = np.linalg.solve(K, np.stack([u.ravel(), v.ravel(), np.ones(u.size)])) * z.ravel()
-    count = np.ones(u.size, np.int32)
-    for T in T_view_ref:
-        Xv = T[:3, :3] @ X + T[:3, 3:4]
-        p = K @ Xv
-        with np.errstate(divide="ignore", invalid="ignore"):
-            pu, pv = p[0] / p[2], p[1] / p[2]
-        count += (Xv[2] > 0) & (pu >= 0) & (pu <= w - 1) & (pv >= 0) & (pv <= h - 1)
-    return count.reshape(h, w)
+        ratio = np.where(np.isfinite(m.c_second) & (m.c_second > 0),
+                         np.maximum(m.c_best, 0.0) / m.c_second, 0.0).astype(np.float32)
+    interior = (m.k > 0) & (m.k < n - 1)
+    return (1.0 / inv_refined).astype(np.float32), ratio, interior
 
 
 def plane_sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray,
                 T_view_ref: np.ndarray, *, settings: SweepSettings = SweepSettings(),
                 depth_range: tuple[float, float] | None = None,
-                ref_mask: np.ndarray | None = None) -> DepthMap:
+                ref_mask: np.ndarray | None = None, callback=None) -> DepthMap:
     """Depth map of ``ref`` from ``views`` (see the module docstring).
 
     Args:
@@ -272,6 +327,7 @@ def plane_sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray,
         T_view_ref: (V, 4, 4) reference-camera to view-camera transforms.
         depth_range: (near, far); overrides ``settings.depth_range``.
         ref_mask: (H, W) bool, True where the reference must not get a depth (highlights).
+        callback: ``callback(p, cost)`` with each plane's aggregated cost (for viewers).
     """
     rng = depth_range if depth_range is not None else settings.depth_range
     if rng is None:
@@ -280,17 +336,15 @@ def plane_sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray,
         raise InputError("views", "the plane sweep needs at least one view besides the reference")
     T_view_ref = np.asarray(T_view_ref, dtype=np.float64).reshape(-1, 4, 4)
     depths = inverse_depth_planes(rng[0], rng[1], settings.n_planes)
-    volume = sweep_cost_volume(ref, views, K, T_view_ref, depths, cost=settings.cost,
-                               window=settings.window)
-    depth, ratio, best, interior = select_depth(volume, depths)
-    del volume
+    minima = sweep(ref, views, K, T_view_ref, depths, cost=settings.cost,
+                   window=settings.window, callback=callback)
+    depth, ratio, interior = select_depth(minima, depths)
     keep = interior & (ratio <= settings.max_ratio)
     keep &= local_std(ref, settings.window) >= settings.min_texture
     if ref_mask is not None:
         keep &= ~ref_mask
-    n_seen = view_count(depth, K, T_view_ref)
-    keep &= n_seen >= settings.min_view_fraction * (len(views) + 1)
+    keep &= minima.n_views >= settings.min_view_fraction * (len(views) + 1)
     confidence = np.clip(1.0 - ratio, 0.0, 1.0).astype(np.float32)
     depth = np.where(keep, depth, np.nan).astype(np.float32)
     return DepthMap(depth=depth, confidence=np.where(keep, confidence, 0.0).astype(np.float32),
-                    cost=best.astype(np.float32))
+                    cost=minima.c_best.astype(np.float32))

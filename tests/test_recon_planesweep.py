@@ -1,0 +1,133 @@
+"""Plane sweep against known depth: a two-view disparity search and ray-cast renders."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from colonmatch.errors import InputError
+from colonmatch.recon.planesweep import (
+    SweepSettings,
+    inverse_depth_planes,
+    plane_homography,
+    plane_sweep,
+)
+from colonmatch.recon.synthetic import bumpy_scene, plane_scene, sideways_poses
+from colonmatch.transforms import look_at
+
+W, H = 160, 96
+K = np.array([[100.0, 0, (W - 1) / 2], [0, 100.0, (H - 1) / 2], [0, 0, 1]])
+
+
+def test_homography_maps_plane_points():
+    T_view_ref = np.eye(4)
+    T_view_ref[:3, :3] = cv2.Rodrigues(np.array([0.02, -0.03, 0.01]))[0]
+    T_view_ref[:3, 3] = [1.5, -0.5, 0.3]
+    d = 25.0
+    uv = np.array([[10.0, 20.0], [80.0, 50.0], [150.0, 90.0]])
+    X_ref = np.column_stack([(uv - K[[0, 1], [2, 2]]) / K[[0, 1], [0, 1]] * d, np.full(3, d)])
+    X_view = X_ref @ T_view_ref[:3, :3].T + T_view_ref[:3, 3]
+    expected = X_view[:, :2] / X_view[:, 2:] * [K[0, 0], K[1, 1]] + K[[0, 1], [2, 2]]
+    Hm = plane_homography(K, K, T_view_ref, d)
+    p = np.column_stack([uv, np.ones(3)]) @ Hm.T
+    np.testing.assert_allclose(p[:, :2] / p[:, 2:], expected, atol=1e-9)
+
+
+def test_two_view_sideways_shift_matches_disparity_search():
+    """Two views, a pure sideways shift: the sweep is a disparity search (eq. 1 = SSD / 4)."""
+    scene = plane_scene(seed=3, distance_mm=30.0, tilt_deg=25.0)
+    baseline = 1.2
+    T = sideways_poses(2, baseline)  # camera 1 sits +baseline along x
+    ref_img, view_img = (scene.render(K, Ti, (W, H)) for Ti in T)
+    T_view_ref = np.linalg.inv(T[1]) @ T[0]
+    disparities = np.arange(1, 9)  # integer pixel shifts: exact warps
+    fb = K[0, 0] * baseline
+    near, far = fb / disparities[-1], fb / disparities[0]
+    np.testing.assert_allclose(inverse_depth_planes(near, far, len(disparities)),
+                               fb / disparities[::-1])
+    costs = {}
+    settings = SweepSettings(n_planes=len(disparities), window=5, max_ratio=1.0,
+                             min_texture=0.0, min_view_fraction=0.0)
+    dm = plane_sweep(ref_img, [view_img], K, T_view_ref[None], settings=settings,
+                     depth_range=(near, far),
+                     callback=lambda p, c: costs.__setitem__(p, c.copy()))
+    # Reference: box-filtered squared differences for each integer shift, ref(u) = view(u − δ).
+    a, b = ref_img.astype(np.float32), view_img.astype(np.float32)
+    ref_costs = []
+    for delta in disparities[::-1]:  # plane 0 is the nearest = the largest disparity
+        shifted = np.zeros_like(b)
+        shifted[:, delta:] = b[:, :-delta]
+        ref_costs.append(cv2.boxFilter((a - shifted) ** 2 / 4, -1, (5, 5),
+                                       borderType=cv2.BORDER_REFLECT))
+    inner = np.s_[4:-4, 12:-4]  # away from the borders the shifted view is complete
+    for p, c_ref in enumerate(ref_costs):
+        np.testing.assert_allclose(costs[p][inner], c_ref[inner], rtol=1e-4, atol=1e-2)
+    k_sweep = np.argmin(np.stack([costs[p] for p in range(len(disparities))]), 0)[inner]
+    k_search = np.argmin(np.stack(ref_costs), 0)[inner]
+    assert (k_sweep == k_search).mean() > 0.999
+    truth = scene.depth(K, T[0], (W, H))
+    err = np.abs(dm.depth - truth)[inner]
+    ok = np.isfinite(err)
+    assert ok.mean() > 0.8
+    step_mm = 30.0**2 / fb  # one pixel of disparity at 30 mm
+    assert np.median(err[ok]) < 0.1 * step_mm  # sub-plane refinement: a tenth of a step
+
+
+def _bumpy_views(n=9, *, light=False, seed=0):
+    scene = bumpy_scene(seed=seed, distance_mm=30.0)
+    T = np.stack([look_at(np.array([-3 + 6 * i / (n - 1), 0.3 * np.sin(i), -1 + 0.1 * i]),
+                          np.array([0.0, 0.0, 30.0]), np.array([0.0, -1.0, 0.0]))
+                  for i in range(n)])
+    images = [scene.render(K, Ti, (W, H), gain=(1 + 0.25 * (i - n // 2) / (n // 2)) if light
+                           else 1.0, vignette=0.3 if light else 0.0) for i, Ti in enumerate(T)]
+    ref = n // 2
+    others = [i for i in range(n) if i != ref]
+    T_view_ref = np.stack([np.linalg.inv(T[i]) @ T[ref] for i in others])
+    return images[ref], [images[i] for i in others], T_view_ref, scene.depth(K, T[ref], (W, H))
+
+
+@pytest.mark.parametrize("cost", ["variance", "zncc"])
+def test_depth_of_a_bumpy_wall(cost):
+    ref, views, T_view_ref, truth = _bumpy_views()
+    settings = SweepSettings(cost=cost, n_planes=48, window=7 if cost == "variance" else 11)
+    dm = plane_sweep(ref, views, K, T_view_ref, settings=settings, depth_range=(18.0, 60.0))
+    err = np.abs(dm.depth - truth)
+    ok = np.isfinite(err)
+    assert ok.mean() > (0.8 if cost == "variance" else 0.4)
+    assert np.median(err[ok]) < (0.15 if cost == "variance" else 0.5)
+    assert np.percentile(err[ok], 90) < (1.0 if cost == "variance" else 2.5)
+    assert np.all(dm.confidence[~ok] == 0)
+
+
+def test_robust_cost_survives_moving_light():
+    ref, views, T_view_ref, truth = _bumpy_views(light=True)
+    med = {}
+    for cost in ("variance", "zncc"):
+        s = SweepSettings(cost=cost, n_planes=48, window=11)
+        d = plane_sweep(ref, views, K, T_view_ref, settings=s, depth_range=(18.0, 60.0)).depth
+        err = np.abs(d - truth)
+        med[cost] = np.nanmedian(err) if np.isfinite(err).any() else np.inf
+        if cost == "zncc":
+            assert np.isfinite(err).mean() > 0.4
+    assert med["zncc"] < 0.5
+    assert med["variance"] > 2 * med["zncc"]
+
+
+def test_specular_and_textureless_pixels_are_rejected():
+    ref, views, T_view_ref, _ = _bumpy_views()
+    ref = ref.copy()
+    ref[30:50, 40:80] = 128  # flat patch: no texture
+    mask = np.zeros(ref.shape, bool)
+    mask[60:80, 100:140] = True
+    dm = plane_sweep(ref, views, K, T_view_ref, settings=SweepSettings(n_planes=32),
+                     depth_range=(18.0, 60.0), ref_mask=mask)
+    assert np.isnan(dm.depth[34:46, 44:76]).all()
+    assert np.isnan(dm.depth[mask]).all()
+
+
+def test_bad_settings_name_the_choices():
+    with pytest.raises(InputError, match="valid: variance, zncc"):
+        SweepSettings(cost="sad")
+    with pytest.raises(InputError, match="MIN < MAX"):
+        SweepSettings(depth_range=(10.0, 5.0))
