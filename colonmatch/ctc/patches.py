@@ -74,19 +74,20 @@ def edge_graph(vertices: np.ndarray, faces: np.ndarray):
     two faces that share an edge lies on the surface where they are nearly flat and brings the
     error to about 1-2 %.
     """
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    n = len(vertices)
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
     opposite = np.concatenate([faces[:, 2], faces[:, 0], faces[:, 1]])
-    e = np.sort(e, axis=1)
-    edges, inverse, count = np.unique(e, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.ravel()
-    # Faces sharing an edge: sort the half-edges by edge id, take the pairs.
-    order = np.argsort(inverse, kind="stable")
-    inv_sorted = inverse[order]
-    first = np.flatnonzero((inv_sorted[1:] == inv_sorted[:-1]) & (count[inv_sorted[:-1]] == 2))
-    diagonals = np.stack([opposite[order[first]], opposite[order[first + 1]]], -1)
+    # One int64 key per undirected edge: sorting keys is much faster than unique rows.
+    key = np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1])
+    order = np.argsort(key, kind="stable")
+    key_sorted = key[order]
+    new_edge = np.concatenate([[True], key_sorted[1:] != key_sorted[:-1]])
+    edges = np.stack([key_sorted[new_edge] // n, key_sorted[new_edge] % n], -1)
+    # Faces sharing an edge are neighbours in key order: their opposite corners make a diagonal.
+    shared = np.flatnonzero(key_sorted[1:] == key_sorted[:-1])
+    diagonals = np.stack([opposite[order[shared]], opposite[order[shared + 1]]], -1)
     pairs = np.concatenate([edges, diagonals])
     w = np.linalg.norm(vertices[pairs[:, 0]] - vertices[pairs[:, 1]], axis=1)
-    n = len(vertices)
     g = coo_matrix((np.concatenate([w, w]), (np.concatenate([pairs[:, 0], pairs[:, 1]]),
                                              np.concatenate([pairs[:, 1], pairs[:, 0]]))), shape=(n, n))
     return g.tocsr(), float(w.max())
@@ -101,21 +102,20 @@ def geodesic_patches(vertices: np.ndarray, faces: np.ndarray, samples: SurfaceSa
     overestimates geodesics by 1-2 %.
     """
     graph, max_edge = edge_graph(vertices, faces)
-    vtree = cKDTree(vertices)
-    source = vtree.query(anchors_mm)[1]
-    stree = cKDTree(samples.points_mm)
+    source = cKDTree(vertices).query(anchors_mm)[1]
     # Geodesic >= Euclidean: only samples in the Euclidean ball can be in the patch.
-    candidates = stree.query_ball_point(anchors_mm, radius_mm + 1e-9)
+    candidates = cKDTree(samples.points_mm).query_ball_point(anchors_mm, radius_mm + 1e-9)
     corners = faces[samples.triangles]                                   # (N, 3)
-    step = np.linalg.norm(samples.points_mm[:, None] - vertices[corners], axis=2)
     index, dist, offsets = [], [], [0]
     for start in range(0, len(anchors_mm), DIJKSTRA_CHUNK):
         chunk = source[start:start + DIJKSTRA_CHUNK]
-        d_vertex = dijkstra(graph, directed=False, indices=chunk, limit=radius_mm + 2 * max_edge)
+        # The graph is symmetric: directed=True gives the same distances without the transpose.
+        d_vertex = dijkstra(graph, directed=True, indices=chunk, limit=radius_mm + 2 * max_edge)
         for row, i in enumerate(range(start, start + len(chunk))):
-            cand = np.asarray(candidates[i], int)
+            cand = np.asarray(candidates[i], np.int64)
             # Measured from the anchor's nearest vertex: off by at most half an edge.
-            d = np.min(d_vertex[row][corners[cand]] + step[cand], axis=1)
+            step = np.linalg.norm(samples.points_mm[cand, None] - vertices[corners[cand]], axis=2)
+            d = np.min(d_vertex[row][corners[cand]] + step, axis=1)
             inside = d <= radius_mm
             index.append(cand[inside])
             dist.append(d[inside])

@@ -77,7 +77,8 @@ def segment_lumen(ct: CTVolume, *, settings: CTCSettings = CTCSettings(),
     outside = np.zeros(n + 1, bool)
     outside[np.unique(sides)] = True
     outside[0] = True
-    sizes = np.bincount(labels.ravel(), minlength=n + 1)
+    # ndimage.histogram counts int32 labels in place; np.bincount would first copy them to int64.
+    sizes = np.concatenate([[0], ndimage.histogram(labels, 1, n, n)]).astype(np.int64)
     voxel_ml = float(np.prod(ct.spacing_xyz)) / 1000.0
     n_internal = int(np.count_nonzero(~outside))
     if seed_point_mm is not None:
