@@ -11,7 +11,7 @@ import dataclasses
 import cv2
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
+from scipy.sparse import csr_matrix
 from scipy.spatial.transform import Rotation
 
 from colonmatch.errors import InputError
@@ -147,7 +147,7 @@ def check_parallax(T_world_cam: np.ndarray, *, source: str) -> None:
 
 def bundle_adjust(K: np.ndarray, T_cw: np.ndarray, X: np.ndarray, obs_frame: np.ndarray,
                   obs_point: np.ndarray, obs_uv: np.ndarray, free_frames: np.ndarray,
-                  free_points: np.ndarray, *, huber_px: float = 1.0,
+                  free_points: np.ndarray, *, huber_px: float = 2.0,
                   max_nfev: int = 30) -> tuple[np.ndarray, np.ndarray]:
     """Minimise reprojection errors over the free poses (T_cam_world) and points.
 
@@ -162,41 +162,66 @@ def bundle_adjust(K: np.ndarray, T_cw: np.ndarray, X: np.ndarray, obs_frame: np.
     of, op, ouv = obs_frame[sel], obs_point[sel], obs_uv[sel]
     if len(of) == 0 or P == 0:
         return T_cw, X
-    x0 = np.concatenate([
-        np.column_stack([Rotation.from_matrix(T_cw[free_frames, :3, :3]).as_rotvec(),
-                         T_cw[free_frames, :3, 3]]).ravel(),
-        X[free_points].ravel()])
+    # Poses are updated on the left, R = exp([ω]×) R0, so that the Jacobian at the current
+    # estimate is the classic −[R X]× block; x = (ω, t) per free frame, then the points.
+    R0 = T_cw[free_frames, :3, :3].copy()
+    x0 = np.concatenate([np.column_stack([np.zeros((F, 3)), T_cw[free_frames, :3, 3]]).ravel(),
+                         X[free_points].ravel()])
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     R_all, t_all = T_cw[:, :3, :3].copy(), T_cw[:, :3, 3].copy()
     fi, pi = fmap[of], pmap[op]
+    n_obs = len(of)
+    has_pose = fi >= 0
+
+    def unpack(x):
+        pose = x[:6 * F].reshape(F, 6)
+        R, t = R_all.copy(), t_all.copy()
+        R[free_frames] = Rotation.from_rotvec(pose[:, :3]).as_matrix() @ R0
+        t[free_frames] = pose[:, 3:]
+        return R, t, x[6 * F:].reshape(P, 3)
+
+    def camera_points(x):
+        R, t, pts = unpack(x)
+        RX = np.einsum("nij,nj->ni", R[of], pts[pi])
+        return RX, RX + t[of], R[of]
 
     def residuals(x):
-        pose = x[:6 * F].reshape(F, 6)
-        R = R_all.copy()
-        t = t_all.copy()
-        R[free_frames] = Rotation.from_rotvec(pose[:, :3]).as_matrix()
-        t[free_frames] = pose[:, 3:]
-        pts = x[6 * F:].reshape(P, 3)
-        Xc = np.einsum("nij,nj->ni", R[of], pts[pi]) + t[of]
+        _, Xc, _ = camera_points(x)
         z = np.maximum(Xc[:, 2], 1e-6)
         return np.column_stack([fx * Xc[:, 0] / z + cx - ouv[:, 0],
                                 fy * Xc[:, 1] / z + cy - ouv[:, 1]]).ravel()
 
-    A = lil_matrix((2 * len(of), len(x0)), dtype=np.int8)
-    rows = np.arange(len(of))
-    for k in range(6):
-        m = fi >= 0
-        A[2 * rows[m], 6 * fi[m] + k] = 1
-        A[2 * rows[m] + 1, 6 * fi[m] + k] = 1
-    for k in range(3):
-        A[2 * rows, 6 * F + 3 * pi + k] = 1
-        A[2 * rows + 1, 6 * F + 3 * pi + k] = 1
-    res = least_squares(residuals, x0, jac_sparsity=A.tocsr(), loss="huber", f_scale=huber_px,
-                        x_scale="jac", method="trf", max_nfev=max_nfev, xtol=1e-8)
-    pose = res.x[:6 * F].reshape(F, 6)
+    rows = np.repeat(np.arange(2 * n_obs), 9).reshape(n_obs, 2, 9)
+    pose_cols = 6 * np.maximum(fi, 0)[:, None] + np.arange(6)
+    point_cols = 6 * F + 3 * pi[:, None] + np.arange(3)
+    cols = np.broadcast_to(np.concatenate([pose_cols, point_cols], 1)[:, None], (n_obs, 2, 9))
+
+    def jacobian(x):
+        RX, Xc, R = camera_points(x)
+        z = np.maximum(Xc[:, 2], 1e-6)
+        # d(u, v)/dXc, (n, 2, 3).
+        Jp = np.zeros((n_obs, 2, 3))
+        Jp[:, 0, 0] = fx / z
+        Jp[:, 0, 2] = -fx * Xc[:, 0] / z**2
+        Jp[:, 1, 1] = fy / z
+        Jp[:, 1, 2] = -fy * Xc[:, 1] / z**2
+        skew = np.zeros((n_obs, 3, 3))  # dXc/dω = −[R X]×
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = RX[:, 2], -RX[:, 1], RX[:, 0]
+        skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = -RX[:, 2], RX[:, 1], -RX[:, 0]
+        data = np.concatenate([Jp @ skew, Jp, Jp @ R], axis=2)
+        data[~has_pose, :, :6] = 0.0
+        return csr_matrix((data.ravel(), (rows.ravel(), cols.ravel())),
+                          shape=(2 * n_obs, len(x0)))
+
+    # soft-L1 rather than Huber: scipy's trf stalls with Huber when many residuals start
+    # beyond the threshold (Huber has no curvature there).
+    res = least_squares(residuals, x0, jac=jacobian, loss="soft_l1", f_scale=huber_px,
+                        x_scale="jac", method="trf", tr_solver="lsmr", max_nfev=max_nfev,
+                        xtol=1e-8)
+    R_new, t_new, _ = unpack(res.x)
     T_out = T_cw.copy()
-    T_out[free_frames, :3, :3] = Rotation.from_rotvec(pose[:, :3]).as_matrix()
-    T_out[free_frames, :3, 3] = pose[:, 3:]
+    T_out[free_frames, :3, :3] = R_new[free_frames]
+    T_out[free_frames, :3, 3] = t_new[free_frames]
     X_out = X.copy()
     X_out[free_points] = res.x[6 * F:].reshape(P, 3)
     return T_out, X_out
@@ -210,20 +235,6 @@ class _Map:
     def __init__(self, tracks):
         self.tracks = tracks
         self.X: dict[int, np.ndarray] = {}
-
-    def observations(self, frames: range, exclude: set[int] | None = None):
-        of, op, ouv, order = [], [], [], {}
-        for f in frames:
-            ids, uv = self.tracks[f]
-            for tid, p in zip(ids, uv, strict=True):
-                if tid in self.X and not (exclude and tid in exclude):
-                    if tid not in order:
-                        order[tid] = len(order)
-                    of.append(f)
-                    op.append(order[tid])
-                    ouv.append(p)
-        return (np.asarray(of, int), np.asarray(op, int),
-                np.asarray(ouv, float).reshape(-1, 2), list(order))
 
 
 def _initialise(K, tracks, settings, source):
@@ -277,16 +288,17 @@ def track_camera(frames: Frames, *, settings: TrackingSettings = TrackingSetting
     done = {0, k}
     for f in range(1, n):
         if f not in done:
-            T_cw[f] = _pnp(K, mp, tracks[f], T_cw[f - 1], settings, frames.source, f)
+            T_cw[f] = _pnp(K, mp, tracks[f], settings, frames.source, f)
             done.add(f)
         _triangulate_new(K, mp, tracks, f, T_cw, first_seen, settings)
         if f % settings.ba_every == 0 or f == n - 1:
             lo = max(0, f - settings.ba_window + 1)
-            T_cw = _ba(K, mp, T_cw, range(lo, f + 1), range(0, f + 1), fixed_before=max(lo, 1),
-                       settings=settings)
+            # Fixed frames just before the window anchor gauge and scale.
+            T_cw = _ba(K, mp, T_cw, range(lo, f + 1), range(max(0, lo - settings.ba_window), f + 1),
+                       fixed_before=max(lo, 1), settings=settings, max_nfev=10)
     if settings.global_ba:
         T_cw = _ba(K, mp, T_cw, range(1, n), range(0, n), fixed_before=1, settings=settings,
-                   max_nfev=50)
+                   max_nfev=25)
     rmse, n_tr = _reprojection_stats(K, mp, tracks, T_cw)
     T_world_cam = np.linalg.inv(T_cw)
     pts = np.array(list(mp.X.values())) if mp.X else np.zeros((0, 3))
@@ -298,7 +310,7 @@ def _in_front(T_a, T_b, x) -> bool:
     return (T_a[:3, :3] @ x + T_a[:3, 3])[2] > 0 and (T_b[:3, :3] @ x + T_b[:3, 3])[2] > 0
 
 
-def _pnp(K, mp, track, T_guess, settings, source, f):
+def _pnp(K, mp, track, settings, source, f):
     ids, uv = track
     sel = [i for i, tid in enumerate(ids) if int(tid) in mp.X]
     if len(sel) < 12:
@@ -306,12 +318,11 @@ def _pnp(K, mp, track, T_guess, settings, source, f):
                          "with depth (too little texture or too fast motion)")
     Xw = np.array([mp.X[int(ids[i])] for i in sel])
     p = uv[sel].astype(np.float64)
-    rvec, _ = cv2.Rodrigues(T_guess[:3, :3])
-    tvec = T_guess[:3, 3].copy()
-    ok, rvec, tvec, inl = cv2.solvePnPRansac(Xw, p, K, None, rvec.copy(), tvec.copy(),
-                                             useExtrinsicGuess=True, iterationsCount=200,
+    # A global minimal solver inside RANSAC: the iterative one started at the previous
+    # pose can settle in a wrong local minimum on near-planar walls.
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(Xw, p, K, None, iterationsCount=200,
                                              reprojectionError=settings.max_reproj_px,
-                                             confidence=0.999, flags=cv2.SOLVEPNP_ITERATIVE)
+                                             confidence=0.999, flags=cv2.SOLVEPNP_SQPNP)
     if not ok or inl is None or len(inl) < 8:
         raise InputError(source, f"tracking lost at frame {f}: PnP found no consistent pose")
     inl = inl.ravel()
@@ -367,7 +378,7 @@ def _ba(K, mp, T_cw, window, obs_frames, *, fixed_before, settings, max_nfev=20)
     if len(free_frames) == 0:
         return T_cw
     T_new, X_new = bundle_adjust(K, T_cw, X, of, op, ouv, free_frames, np.arange(len(X)),
-                                 huber_px=1.0, max_nfev=max_nfev)
+                                 huber_px=settings.max_reproj_px, max_nfev=max_nfev)
     # Points that still reproject badly are dropped from the map.
     Xc = np.einsum("nij,nj->ni", T_new[of, :3, :3], X_new[op]) + T_new[of, :3, 3]
     with np.errstate(divide="ignore", invalid="ignore"):
