@@ -108,3 +108,14 @@ def ring_centerline(torus: Torus, step_mm: float = 1.0) -> np.ndarray:
 def true_distance_mm(torus: Torus, points_mm: np.ndarray) -> np.ndarray:
     """Unsigned distance of points to the analytic wall (the signed distance's magnitude)."""
     return np.abs(torus.signed_distance(points_mm))
+
+
+def area_samples(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
+    """(n, 3) points uniform over a mesh's area: accuracy is judged per mm^2, not per vertex."""
+    rng = np.random.default_rng(seed)
+    tri = vertices[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    f = rng.choice(len(faces), n, p=area / area.sum())
+    r1, r2 = np.sqrt(rng.random(n)), rng.random(n)
+    w = np.stack([1 - r1, r1 * (1 - r2), r1 * r2], -1)
+    return np.einsum("nk,nkd->nd", w, tri[f])

@@ -8,7 +8,14 @@ import json
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
-from test_ctc_helpers import Torus, make_volume, ring_centerline, rotation, true_distance_mm
+from test_ctc_helpers import (
+    Torus,
+    area_samples,
+    make_volume,
+    ring_centerline,
+    rotation,
+    true_distance_mm,
+)
 
 from colonmatch.ctc import (
     Annotations,
@@ -214,3 +221,19 @@ def test_seed_point_picks_the_component(tmp_path):
     colon = extract_ctc(ct, tmp_path / "colon", settings=dataclasses.replace(SETTINGS, n_patches=20),
                         seed_point_mm=in_colon)
     assert colon.lumen_volume_ml > 25.0
+
+
+def test_decimation_and_smoothing_keep_accuracy_and_orientation(oblique_run, tmp_path):
+    torus, ct, full = oblique_run
+    small = extract_ctc(ct, tmp_path / "small", settings=dataclasses.replace(
+        SETTINGS, target_triangles=5000, taubin_iterations=10), annotations=_polyp(torus))
+    assert 4500 <= small.n_triangles <= 5000 < full.n_triangles
+    import open3d as o3d
+
+    mesh = o3d.io.read_triangle_mesh(str(small.out_dir / "colon.ply"))
+    # Measure over the area, not at the vertices (decimation crowds them where it curves).
+    d = true_distance_mm(torus, area_samples(np.asarray(mesh.vertices), np.asarray(mesh.triangles), 30000))
+    assert np.median(d) < 0.1 and np.percentile(d, 95) < 0.3
+    V, N = np.asarray(mesh.vertices), np.asarray(mesh.vertex_normals)
+    assert np.mean(torus.signed_distance(V + 0.3 * N) < torus.signed_distance(V)) > 0.99
+    assert small.area_mm2 == pytest.approx(full.area_mm2, rel=0.01)
