@@ -67,3 +67,81 @@ def wall_accuracy(points: np.ndarray, scene, seen_wall: np.ndarray, *,
     near, _ = cKDTree(points).query(seen_wall, distance_upper_bound=cover_tol_mm)
     return WallAccuracy(median_mm=float(np.median(d)), p90_mm=float(np.percentile(d, 90)),
                         coverage=float(np.isfinite(near).mean()), n_points=len(points))
+
+
+def seen_wall_points(case_dir, frames: list[int], *, around_mm: float | None = None,
+                     centre=None, voxel_mm: float = 0.5) -> np.ndarray:
+    """True wall points that ``frames`` saw: their depth_gt back-projected (case folder)."""
+    from pathlib import Path
+
+    import open3d as o3d
+
+    from colonmatch.io.intrinsics import read_intrinsics
+    from colonmatch.io.trajectory import read_tum
+
+    case_dir = Path(case_dir)
+    k = read_intrinsics(case_dir / "intrinsics.json")
+    _, T = read_tum(case_dir / "trajectory_gt.txt")
+    pts = []
+    for f in frames:
+        d = np.load(case_dir / "depth_gt" / f"{f:06d}.npy")
+        kf = k.upper_field() if d.shape[0] != k.height else k
+        h, w = d.shape
+        v, u = np.mgrid[0:h, 0:w]
+        ok = np.isfinite(d)
+        z = d[ok]
+        X = np.column_stack([(u[ok] - kf.cx) / kf.fx * z, (v[ok] - kf.cy) / kf.fy * z, z])
+        pts.append(X @ T[f][:3, :3].T + T[f][:3, 3])
+    P = np.concatenate(pts)
+    if around_mm is not None:
+        P = P[np.linalg.norm(P - np.asarray(centre), axis=1) <= around_mm]
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P)).voxel_down_sample(voxel_mm)
+    return np.asarray(pc.points)
+
+
+def evaluate_case(case_dir, rec_dir, *, around_mm: float = 15.0) -> dict:
+    """Score a reconstruction folder against a phantom case folder (docs/formats.md).
+
+    Tracked (scale-free) poses are first aligned to the truth by a similarity on the
+    trajectory (Umeyama); the cloud moves with them.
+    """
+    import json
+    from pathlib import Path
+
+    import open3d as o3d
+
+    from colonmatch.io.trajectory import read_tum
+
+    case_dir, rec_dir = Path(case_dir), Path(rec_dir)
+    truth = json.loads((case_dir / "truth.json").read_text())
+    info = json.loads((rec_dir / "reconstruction.json").read_text())
+    polyp = next(p for p in truth["polyps"] if p["id"] == truth["target_polyp_id"])
+    _, T_gt = read_tum(case_dir / "trajectory_gt.txt")
+    _, T_est = read_tum(rec_dir / "poses.txt")
+    P = np.asarray(o3d.io.read_point_cloud(str(rec_dir / "cloud.ply")).points)
+    out = {"poses": info["poses"], "cost": info["settings"]["sweep"]["cost"]}
+    if info["poses"] == "tracked":
+        S = align_trajectory(T_est, T_gt)
+        P = P @ S[:3, :3].T + S[:3, 3]
+        ate, path = absolute_trajectory_error(T_est, T_gt)
+        out.update(ate_mm=ate, path_mm=path, ate_over_path=ate / path)
+    mesh = o3d.io.read_triangle_mesh(str(case_dir / "phantom.stl"))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    seen = seen_wall_points(case_dir, info["reference_frames"], around_mm=around_mm,
+                            centre=polyp["base_center"])
+    acc = wall_accuracy(P, scene, seen)
+    near = np.linalg.norm(P - np.asarray(polyp["base_center"]), axis=1) <= around_mm
+    acc_near = wall_accuracy(P[near], scene, seen) if near.sum() > 10 else None
+    out.update(dataclasses.asdict(acc))
+    if acc_near is not None:
+        out.update(near_polyp_median_mm=acc_near.median_mm, near_polyp_p90_mm=acc_near.p90_mm)
+    out["timings_s"] = info["timings_s"]
+    return out
+
+
+if __name__ == "__main__":
+    import json
+    import sys
+
+    print(json.dumps(evaluate_case(sys.argv[1], sys.argv[2]), indent=2))
