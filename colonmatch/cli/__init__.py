@@ -25,6 +25,8 @@ app = typer.Typer(
 def _register() -> None:
     from colonmatch.cli import ctc, phantom, reconstruct, run, score, view  # noqa: F401
 
+    del ctc, phantom, reconstruct, run, score, view
+
 
 def main() -> None:
     _register()

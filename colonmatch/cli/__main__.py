@@ -1,0 +1,3 @@
+from colonmatch.cli import main
+
+main()

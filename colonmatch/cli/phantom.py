@@ -1,0 +1,51 @@
+"""`colonmatch phantom OUT`: generate a synthetic case with known truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from colonmatch.cli import app
+from colonmatch.errors import InputError
+
+
+def _parse_size(size: str | None) -> dict:
+    if size is None:
+        return {}
+    try:
+        w, h = (int(v) for v in size.lower().split("x"))
+    except ValueError:
+        raise InputError("--size", f"expected WIDTHxHEIGHT, got {size!r}") from None
+    return {"width": w, "height": h}
+
+
+@app.command("phantom")
+def phantom(
+    out: Path = typer.Argument(..., help="Case folder to create."),
+    seed: int = typer.Option(0, help="Random seed; the same seed gives the same bytes."),
+    preset: str = typer.Option("paper", help="paper (the paper's phantom) or random."),
+    size: str = typer.Option(None, help="Frame size WIDTHxHEIGHT (default 1920x540)."),
+    frames: int = typer.Option(None, help="Number of video frames (default 48)."),
+    camera: str = typer.Option(None, help="pinhole or fisheye (default: the preset's)."),
+    progressive: bool = typer.Option(False, help="Progressive instead of interlaced video."),
+    dicom: bool = typer.Option(False, help="Also write the CT as a DICOM series in ct_dicom/."),
+    overwrite: bool = typer.Option(False, help="Replace OUT if it exists."),
+) -> None:
+    """Generate a colon phantom: CT, printed wall (STL), painted-wall video, ground truth."""
+    from data_tools.phantom import make_phantom
+
+    overrides = _parse_size(size)
+    if frames is not None:
+        overrides["n_frames"] = frames
+    if camera is not None:
+        if camera not in ("pinhole", "fisheye"):
+            raise InputError("--camera", f"unknown model {camera!r}; valid: pinhole, fisheye")
+        overrides["camera_model"] = camera
+    if progressive:
+        overrides["interlaced"] = False
+    if dicom:
+        overrides["write_dicom"] = True
+    r = make_phantom(out, seed=seed, preset=preset, overwrite=overwrite, **overrides)
+    typer.echo(f"phantom '{r.settings.preset}' seed {seed}: {r.out_dir} "
+               f"({r.size_bytes / 1e6:.1f} MB, {r.n_frames} frames, {r.time_s:.1f} s)")

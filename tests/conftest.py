@@ -1,0 +1,15 @@
+"""Shared fixtures: small phantom cases generated once per test session."""
+
+from __future__ import annotations
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def small_paper_case(tmp_path_factory):
+    """The ``paper`` phantom at full CT resolution with a small, short video (320x90, 6 frames)."""
+    from data_tools.phantom import make_phantom
+
+    out = tmp_path_factory.mktemp("phantom") / "paper_small"
+    make_phantom(out, seed=0, preset="paper", width=320, height=90, n_frames=6, progress=False)
+    return out
