@@ -16,20 +16,23 @@ from colonmatch.ctc.settings import CTCSettings
 
 # Half the angular span of a fold around the colon (folds are crescents of 90-125 degrees).
 FOLD_HALF_SPAN_DEG = 50.0
-# Neighbourhood of a centre for the curvature fit (mm, along the wall).
+# Neighbourhood of a centre for the curvature fit (mm): about a fold's crest width.
 CURVATURE_RADIUS_MM = 4.0
 
 
-def label_patches(anchors_mm: np.ndarray, patch_points: list[np.ndarray], patch_normals: list[np.ndarray],
-                  patch_geodesic: list[np.ndarray], polyp_ids: np.ndarray, annotations: Annotations | None,
-                  *, settings: CTCSettings = CTCSettings()) -> np.ndarray:
-    """(P,) labels for patches anchored at (P, 3) ``anchors_mm``; ``polyp_ids`` (P,) -1 if none."""
+def label_patches(anchors_mm: np.ndarray, vertices: np.ndarray, vertex_normals: np.ndarray,
+                  polyp_ids: np.ndarray, annotations: Annotations | None, *,
+                  settings: CTCSettings = CTCSettings()) -> np.ndarray:
+    """(P,) labels for patches anchored at (P, 3) ``anchors_mm`` on the mesh (V, 3) ``vertices``
+    with unit ``vertex_normals`` into the lumen; ``polyp_ids`` (P,) is -1 for no polyp."""
     labels = np.full(len(anchors_mm), "wall", dtype="<U8")
     if annotations is not None and annotations.folds and annotations.centerline_mm is not None:
         fold = _on_annotated_fold(anchors_mm, annotations, settings.fold_match_mm)
     else:
-        kmin = np.array([_min_curvature(p, n, g) for p, n, g in zip(patch_points, patch_normals,
-                                                                     patch_geodesic, strict=True)])
+        # The mesh, not the patch points: it is denser than any patch resampling.
+        near = cKDTree(vertices).query_ball_point(anchors_mm, CURVATURE_RADIUS_MM)
+        kmin = np.array([_min_curvature(vertices[n], vertex_normals[n], a) for n, a in zip(near, anchors_mm,
+                                                                                          strict=True)])
         fold = kmin < -settings.fold_curvature_per_mm
     labels[fold] = "fold"
     labels[polyp_ids >= 0] = "polyp"
@@ -61,22 +64,21 @@ def _on_annotated_fold(anchors_mm: np.ndarray, ann: Annotations, match_mm: float
     return np.any(near_s & near_angle, axis=1)
 
 
-def _min_curvature(points: np.ndarray, normals: np.ndarray, geodesic: np.ndarray) -> float:
-    """Smaller principal curvature (1/mm) at a patch's anchor, positive towards the lumen.
+def _min_curvature(points: np.ndarray, normals: np.ndarray, centre: np.ndarray) -> float:
+    """Smaller principal curvature (1/mm) at ``centre``, positive when bending towards the lumen.
 
-    Fits h = a x^2 + b xy + c y^2 + d x + e y + f in the frame of the mean normal over the
-    points within ``CURVATURE_RADIUS_MM``; the Hessian [[2a, b], [b, 2c]] gives the curvatures.
+    Fits h = a x^2 + b xy + c y^2 + d x + e y + f to the (n, 3) surface ``points`` around it in
+    the frame of their mean normal; the Hessian [[2a, b], [b, 2c]] gives the curvatures.
     """
-    near = geodesic <= CURVATURE_RADIUS_MM
-    if np.count_nonzero(near) < 8:
+    if len(points) < 12:
         return 0.0
-    p, n = points[near].astype(float), normals[near].astype(float)
+    p, n = np.asarray(points, float), np.asarray(normals, float)
     z = n.mean(0)
     z /= np.linalg.norm(z)
     x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
-    q = p - p[np.argmin(geodesic[near])]
+    q = p - centre
     u, v, h = q @ x, q @ y, q @ z
     A = np.stack([u * u, u * v, v * v, u, v, np.ones_like(u)], -1)
     a, b, c, *_ = np.linalg.lstsq(A, h, rcond=None)[0]

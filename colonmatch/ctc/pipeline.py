@@ -104,11 +104,8 @@ def extract_ctc(ct: str | Path | CTVolume, out_dir: str | Path, *, settings: CTC
         anchors = np.concatenate([polyp_anchors, samples.points_mm[picked]])
         # Step 4: geodesic patches and their labels.
         cut = geodesic_patches(V, F, samples, anchors, settings.patch_radius_mm)
-        rows = [cut.sample_index[a:b] for a, b in zip(cut.offsets[:-1], cut.offsets[1:], strict=True)]
-        dists = [cut.geodesic_mm[a:b] for a, b in zip(cut.offsets[:-1], cut.offsets[1:], strict=True)]
         ids = np.concatenate([polyp_ids, np.full(len(picked), -1, np.int64)])
-        labels = label_patches(anchors, [samples.points_mm[r] for r in rows], [samples.normals[r] for r in rows],
-                               dists, ids, annotations, settings=settings)
+        labels = label_patches(anchors, V, np.asarray(mesh.vertex_normals), ids, annotations, settings=settings)
         points = samples.points_mm[cut.sample_index]
         normals = samples.normals[cut.sample_index]
         mean_n = np.add.reduceat(normals, cut.offsets[:-1], axis=0) if len(normals) else np.zeros((0, 3))

@@ -16,10 +16,13 @@ class CTCSettings:
         surface_level_hu: marching-cubes level, the half-way level between air (-1000) and
             the wall (about 0): the partial-volume edge sits there.
         n_patches: patches over the wall, polyp patches included (paper: 370).
-        patch_radius_mm: geodesic radius of a patch; the default is the wall an OC sweep
-            around a polyp reconstructs (measured on the paper phantom, see README of the
-            stage in ``colonmatch/ctc/__init__.py``).
-        point_spacing_mm: Poisson-disk radius of the patch points (the even resampling).
+        patch_radius_mm: geodesic radius of a patch: the wall an OC sweep around a polyp sees.
+            Measured on the paper phantom (``benchmarks/bench_ctc.py --phantom new``): the
+            sweep's depth maps cover 8200 mm^2 of wall around the 15 mm polyp (equivalent disc
+            radius 51 mm); the geodesic disc about the polyp that best overlaps it has a radius
+            of 50 mm (IoU 0.52), and out to 45 mm at least 83 % of the disc is seen.
+        point_spacing_mm: Poisson-disk radius of the patch points (the even resampling);
+            1.6 mm gives about 1500 points to a 50 mm patch.
         target_triangles: the mesh is decimated to this size when marching cubes gives more.
         taubin_iterations: Taubin smoothing passes (lambda 0.5, mu -0.53); 0 disables it.
         min_lumen_ml: a smaller internal air component is not a distended colon.
@@ -33,8 +36,8 @@ class CTCSettings:
     air_threshold_hu: float = -800.0
     surface_level_hu: float = -500.0
     n_patches: int = 370
-    patch_radius_mm: float = 20.0
-    point_spacing_mm: float = 1.0
+    patch_radius_mm: float = 50.0
+    point_spacing_mm: float = 1.6
     target_triangles: int = 300_000
     taubin_iterations: int = 5
     min_lumen_ml: float = 0.5
