@@ -43,9 +43,13 @@ class SweepSettings:
         n_planes: planes, uniform in inverse depth.
         depth_range: (near, far) in the poses' units; None = estimated by the pipeline.
         cost: ``"variance"`` (paper, eq. 1–2) or ``"zncc"`` (robust to lighting changes).
-        window: side of the box window of the aggregation (pixels, odd).
-        max_ratio: reject pixels whose best cost exceeds this fraction of the cost at the
-            best other local minimum over the planes (ambiguous matches).
+        window: side of the box window of the aggregation (pixels, odd); None = 7 for
+            ``variance``, 11 for ``zncc`` (whose normalisation needs more samples).
+        max_ratio: ``variance``: reject pixels whose best cost exceeds this fraction of the
+            cost at the best other local minimum over the planes (ambiguous matches); the
+            variance has no fixed scale, so the test is a ratio.
+        min_margin: ``zncc``: reject pixels whose best other local minimum is less than this
+            above the best (the cost is 1 − NCC, on a fixed scale, so the test is a margin).
         min_texture: reject pixels whose local standard deviation (gray levels, in the
             window) is below this (textureless).
         min_view_fraction: reject pixels seen by fewer than this fraction of the views.
@@ -55,8 +59,9 @@ class SweepSettings:
     n_planes: int = 64
     depth_range: tuple[float, float] | None = None
     cost: CostName = "variance"
-    window: int = 7
+    window: int | None = None
     max_ratio: float = 0.8
+    min_margin: float = 0.02
     min_texture: float = 2.0
     min_view_fraction: float = 0.5
 
@@ -67,6 +72,8 @@ class SweepSettings:
             raise InputError("views", f"needs at least 2 views, got {self.n_views}")
         if self.n_planes < 3:
             raise InputError("planes", f"needs at least 3 planes, got {self.n_planes}")
+        if self.window is None:
+            object.__setattr__(self, "window", 11 if self.cost == "zncc" else 7)
         if self.window < 1 or self.window % 2 == 0:
             raise InputError("window", f"must be a positive odd number, got {self.window}")
         if self.depth_range is not None:
@@ -81,7 +88,8 @@ class DepthMap:
 
     Attributes:
         depth: (H, W) float32 z-depth, NaN where rejected.
-        confidence: (H, W) float32 in [0, 1]: 1 − best/second-best cost.
+        confidence: (H, W) float32 in [0, 1]: 1 − best/second-best cost (variance) or
+            the margin second − best (zncc); 0 where rejected.
         cost: (H, W) float32 aggregated cost at the chosen plane.
     """
 
@@ -339,12 +347,18 @@ def plane_sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray,
     minima = sweep(ref, views, K, T_view_ref, depths, cost=settings.cost,
                    window=settings.window, callback=callback)
     depth, ratio, interior = select_depth(minima, depths)
-    keep = interior & (ratio <= settings.max_ratio)
+    if settings.cost == "zncc":
+        margin = np.where(np.isfinite(minima.c_second), minima.c_second - minima.c_best, 2.0)
+        unambiguous = margin >= settings.min_margin
+        confidence = np.clip(margin, 0.0, 1.0).astype(np.float32)
+    else:
+        unambiguous = ratio <= settings.max_ratio
+        confidence = np.clip(1.0 - ratio, 0.0, 1.0).astype(np.float32)
+    keep = interior & unambiguous
     keep &= local_std(ref, settings.window) >= settings.min_texture
     if ref_mask is not None:
         keep &= ~ref_mask
     keep &= minima.n_views >= settings.min_view_fraction * (len(views) + 1)
-    confidence = np.clip(1.0 - ratio, 0.0, 1.0).astype(np.float32)
     depth = np.where(keep, depth, np.nan).astype(np.float32)
     return DepthMap(depth=depth, confidence=np.where(keep, confidence, 0.0).astype(np.float32),
                     cost=minima.c_best.astype(np.float32))
