@@ -144,13 +144,17 @@ def _write_video(tmp: Path, colon: Colon, mesh, settings: PhantomSettings, K: In
     bar.set_description("phantom: video")
     bar.total += settings.n_frames
     frame = np.zeros((settings.height, settings.width, 3), np.float32)
+    from concurrent.futures import ThreadPoolExecutor
+
+    # The two fields render in two threads: Open3D and numpy release the GIL in the heavy parts.
+    pool = ThreadPoolExecutor(2)
     for k in range(settings.n_frames):
-        rad_u, depth_u = renderer.render(poses[k], K, rows=upper)
-        rad_u *= vign_u[..., None]
-        frame[upper] = rad_u
-        if lower is not None:
-            rad_l, _ = renderer.render(poses_late[k], K, rows=lower)
-            frame[lower] = rad_l * vign_l[..., None]
+        job_u = pool.submit(renderer.render, poses[k], K, rows=upper)
+        job_l = None if lower is None else pool.submit(renderer.render, poses_late[k], K, rows=lower)
+        rad_u, depth_u = job_u.result()
+        frame[upper] = rad_u * vign_u[..., None]
+        if job_l is not None:
+            frame[lower] = job_l.result()[0] * vign_l[..., None]
         # Automatic gain: aims the median brightness, smoothed over time like a scope's AGC.
         med = float(np.median(frame[..., 1][frame[..., 1] > 0])) if np.any(frame[..., 1] > 0) else 1.0
         g = light.target_median / max(med, 1e-6)
@@ -162,6 +166,7 @@ def _write_video(tmp: Path, colon: Colon, mesh, settings: PhantomSettings, K: In
                 visible[i].append(k)
         bar.update(1)
     writer.close()
+    pool.shutdown()
     return visible
 
 
