@@ -1,0 +1,58 @@
+"""Our default matcher: multi-start CPD, then trimmed ICP against the dense CTC surface.
+
+Why: CPD's sigma mixes the fit with how much of the patch the partial OC view leaves
+unexplained, and with free scale it rewards shrinking. The matcher keeps CPD for what it is
+good at (a basin-wide alignment from the shared multi-start) and scores each alignment by
+a robust residual against the whole colon surface (not the patch: the view may reach
+beyond it), measured in the OC cloud's own units and reported in mm at one common scale
+(``s_ref``), so that a fit cannot win by shrinking the cloud.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from colonmatch.registration.surface import Surface
+from colonmatch.transforms import apply_T, umeyama
+
+
+@dataclasses.dataclass(frozen=True)
+class MatcherSettings:
+    cap_mm: float = 2.0             # distances capped here in the cost (robust to outliers)
+    trim: float = 0.9               # fraction of closest pairs used in each ICP step
+    icp_scale: bool = False         # refine the scale too (False: keep CPD's scale)
+    icp_iterations: int = 15
+    score_source: int = 500         # source points for refining/scoring every patch
+    final_top: int = 10             # best patches refined again with every source point
+    final_iterations: int = 10
+    scale_invariant: bool = True    # cost in source units x s_ref (no reward for shrinking)
+
+
+def surface_icp(surface: Surface, source: np.ndarray, T0: np.ndarray, *,
+                settings: MatcherSettings, iterations: int) -> np.ndarray:
+    """Trimmed ICP of ``source`` (M, 3) onto ``surface`` from T0 (4, 4); returns T (4, 4)."""
+    T = T0.copy()
+    s0 = np.cbrt(np.linalg.det(T0[:3, :3]))
+    for _ in range(iterations):
+        P = apply_T(T, source)
+        Q, d = surface.closest(P)
+        k = max(int(settings.trim * len(d)), 3)
+        idx = np.argpartition(d, k - 1)[:k]
+        dT = umeyama(P[idx], Q[idx], with_scale=settings.icp_scale)
+        T = dT @ T
+    if not settings.icp_scale:     # rigid steps only: keep the starting scale exactly
+        R = T[:3, :3] / np.cbrt(np.linalg.det(T[:3, :3]))
+        T[:3, :3] = s0 * R
+    return T
+
+
+def surface_cost(surface: Surface, source: np.ndarray, T: np.ndarray, *,
+                 settings: MatcherSettings, s_ref: float) -> tuple[float, float]:
+    """(cost in mm, fitness): RMS of capped surface distances; fitness = share below cap."""
+    _, d = surface.closest(apply_T(T, source))
+    if settings.scale_invariant:
+        d = d * (s_ref / np.cbrt(np.linalg.det(T[:3, :3])))
+    cost = float(np.sqrt(np.mean(np.minimum(d, settings.cap_mm) ** 2)))
+    return cost, float(np.mean(d < settings.cap_mm))
