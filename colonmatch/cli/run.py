@@ -1,1 +1,68 @@
-"""`colonmatch run`: registered when its stage lands."""
+"""`colonmatch run CASE --out DIR` and `colonmatch demo`: the whole pipeline."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from colonmatch.cli import app
+
+
+def _print_ranking(result) -> None:
+    import json
+
+    figs = json.loads((result.out_dir / "paper_figures.json").read_text())
+    typer.echo("")
+    typer.echo(f"{'method':<10} {'best patch':>10} {'label':<7} {'correct rank':>12} "
+               f"{'σ correct (mm)':>14} {'wrong/correct polyp':>19}")
+    for f in figs:
+        ratio = "–" if f["ratio_other_polyp"] is None else f"{f['ratio_other_polyp']:.2f}"
+        sc = "–" if f["sigma_correct_mm"] is None else f"{f['sigma_correct_mm']:.3f}"
+        typer.echo(f"{f['method']:<10} {f['best_patch']:>10} {f['best_label']:<7} "
+                   f"{str(f['correct_rank']):>12} {sc:>14} {ratio:>19}")
+    typer.echo(f"\nreport: {result.report_md}")
+    typer.echo(f"viewer: colonmatch view {result.out_dir}")
+
+
+@app.command("run")
+def run(
+    case: Path = typer.Argument(..., help="Case folder (ct.nii.gz, video.mp4 or frames/, intrinsics.json, ...)."),
+    out: Path = typer.Option(..., "--out", help="Result folder to create."),
+    poses: str = typer.Option("auto", help="auto (trajectory.txt if present, else track), track, gt, or a TUM file."),
+    method: list[str] = typer.Option(None, "--method", help="Scoring methods (default: all but pycpd)."),
+    overwrite: bool = typer.Option(False, help="Replace OUT if it exists."),
+) -> None:
+    """Run the whole pipeline on one case: CTC patches, OC reconstruction, scoring, report."""
+    import dataclasses
+
+    from colonmatch.run import RunSettings, run_case
+
+    settings = RunSettings(poses=poses)
+    if method:
+        settings = dataclasses.replace(settings, methods=tuple(method))
+    result = run_case(case, out, settings=settings, overwrite=overwrite, echo=typer.echo)
+    _print_ranking(result)
+
+
+@app.command("demo")
+def demo(
+    out: Path = typer.Option(Path("demo_out"), "--out", help="Folder for the phantom and the result."),
+    seed: int = typer.Option(0, help="Phantom seed."),
+    poses: str = typer.Option("gt", help="gt (an ideal tracker), track (from the video), or auto."),
+    overwrite: bool = typer.Option(False, help="Replace OUT if it exists."),
+) -> None:
+    """The main job end to end: a `paper` phantom, then `run` on it, then the report."""
+    from colonmatch.io.atomic import atomic_dir
+    from colonmatch.run import RunSettings, run_case
+    from data_tools.phantom import make_phantom
+
+    with atomic_dir(out, overwrite=overwrite) as tmp:
+        typer.echo("[0/4] phantom (paper preset)")
+        ph = make_phantom(tmp / "case", seed=seed, preset="paper")
+        typer.echo(f"      {ph.size_bytes / 1e6:.0f} MB, {ph.time_s:.1f} s")
+        run_case(tmp / "case", tmp / "result", settings=RunSettings(poses=poses), echo=typer.echo)
+    from colonmatch.run.pipeline import RunResult
+
+    result = RunResult(out / "result", {}, {}, out / "result" / "report.md")
+    _print_ranking(result)

@@ -1,0 +1,97 @@
+"""`run_case`: frames → reconstruction → CTC patches → scoring with every method → report.
+
+Reads like the pipeline it runs: one stage per step, each through its own entry function, the
+resolved settings and per-stage timings saved next to the results (``run.json``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+from colonmatch.ctc import CTCSettings
+from colonmatch.io.atomic import atomic_dir
+from colonmatch.recon import ReconSettings
+from colonmatch.registration.methods import Settings as ScoreSettings
+from colonmatch.run.case import find_case
+
+RUN_METHODS = ("matcher", "cpd", "icp-point", "icp-plane", "gicp")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSettings:
+    """Settings of the whole run; each stage keeps its own dataclass."""
+
+    poses: str = "auto"                 # auto | track | gt | path to a TUM file
+    methods: tuple[str, ...] = RUN_METHODS
+    ctc: CTCSettings = CTCSettings()
+    recon: ReconSettings = ReconSettings()
+    score: ScoreSettings = ScoreSettings()
+
+
+@dataclasses.dataclass(frozen=True)
+class RunResult:
+    out_dir: Path
+    timings_s: dict
+    summary: dict                       # score summary per method
+    report_md: Path
+
+
+def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings = RunSettings(),
+             overwrite: bool = False, echo=print) -> RunResult:
+    """The whole pipeline on one case folder; writes ``out_dir`` atomically.
+
+    ``out_dir`` gets ``ctc/``, ``recon/``, ``score/``, ``report.md``, ``report.html``,
+    ``figures/`` and ``run.json``.
+    """
+    from colonmatch.ctc import extract_ctc
+    from colonmatch.recon import reconstruct
+    from colonmatch.run.report import write_report
+    from colonmatch.scoring import score_to_dir
+
+    case = find_case(case_dir, poses=settings.poses)
+    for m in settings.methods:
+        from colonmatch.registration.methods import get_method
+
+        get_method(m)
+    timings: dict[str, float] = {}
+    with atomic_dir(out_dir, overwrite=overwrite) as tmp:
+        # 1. CT colonography: lumen, wall mesh and labelled patches.
+        echo(f"[1/4] CTC patches from {case.ct.name}")
+        t = time.perf_counter()
+        ctc = extract_ctc(case.ct, tmp / "ctc", settings=settings.ctc, annotations=case.annotations)
+        timings["ctc"] = time.perf_counter() - t
+        echo(f"      {len(ctc.patches)} patches, lumen {ctc.lumen_volume_ml:.0f} ml, {timings['ctc']:.1f} s")
+        # 2. OC reconstruction: plane sweep over the video, fused into one cloud.
+        pose_note = case.poses.name if case.poses else "tracked from the frames"
+        echo(f"[2/4] OC reconstruction of {case.frames.name} (poses: {pose_note})")
+        t = time.perf_counter()
+        recon = reconstruct(case.frames, case.intrinsics, tmp / "recon", poses=case.poses,
+                            settings=settings.recon)
+        timings["reconstruct"] = time.perf_counter() - t
+        echo(f"      {len(recon.cloud.points)} points, {timings['reconstruct']:.1f} s")
+        # 3. Scoring: every method against every patch.
+        echo(f"[3/4] scoring {len(ctc.patches)} patches with {', '.join(settings.methods)}")
+        t = time.perf_counter()
+        table = score_to_dir(tmp / "recon" / "cloud.ply", tmp / "ctc", tmp / "score",
+                             methods=settings.methods, settings=settings.score)
+        timings["score"] = time.perf_counter() - t
+        for m in table.methods:
+            timings[f"score:{m.method}"] = m.time_s
+        summary = table.summary()
+        # 4. Report: the paper's Table 1 and Fig. 5-6, timings, how to open the viewer.
+        echo("[4/4] report")
+        t = time.perf_counter()
+        timings["report"] = time.perf_counter() - t
+        resolved = {"case": str(Path(case_dir).resolve()), "inputs": {
+            k: (str(v) if v is not None else None) for k, v in dataclasses.asdict(case).items()},
+            "settings": json.loads(json.dumps(dataclasses.asdict(settings), default=str)),
+            "timings_s": timings}
+        report = write_report(tmp, table=table, ctc=ctc, recon=recon, case=case, timings=timings,
+                              final_dir=Path(out_dir))
+        timings["report"] = time.perf_counter() - t
+        resolved["timings_s"] = timings
+        (tmp / "run.json").write_text(json.dumps(resolved, indent=2) + "\n")
+    return RunResult(Path(out_dir), timings, summary, Path(out_dir) / report.name)
