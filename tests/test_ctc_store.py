@@ -78,11 +78,11 @@ def test_geodesic_patch_does_not_cross_a_fold():
     pts = s.points_mm[p.sample_index]
     assert np.all(pts[:, 2] < 0.1)           # nothing from the sheet 3 mm above
     assert np.linalg.norm(pts - anchor, axis=1).max() == pytest.approx(8.0, abs=0.7)
-    # On flat ground, the geodesic equals the Euclidean distance within a few percent.
+    # On flat ground, the geodesic is the Euclidean distance, to a few percent.
     d_e = np.linalg.norm(pts - anchor, axis=1)
     assert np.all(p.geodesic_mm >= d_e - 0.3)
     far = d_e > 4.0
-    assert np.median(p.geodesic_mm[far] / d_e[far]) < 1.03
+    assert np.median(p.geodesic_mm[far] / d_e[far]) < 1.04      # edges alone: 1.07
     # A patch centred near the fold's bend wraps around it, with both sheets.
     bend = geodesic_patches(V, F, s, np.array([[31.5, 10.0, 1.5]]), 6.0)
     z = s.points_mm[bend.sample_index][:, 2]

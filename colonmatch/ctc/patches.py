@@ -19,6 +19,8 @@ from colonmatch.ctc.sampling import SurfaceSamples
 
 # Sources per Dijkstra call: each call returns a (chunk, V) distance array.
 DIJKSTRA_CHUNK = 32
+# Mesh vertices a sample takes its distance from.
+SAMPLE_VERTICES = 3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,7 +74,7 @@ def edge_graph(vertices: np.ndarray, faces: np.ndarray):
 
     Paths along edges alone zig-zag (about 7 % too long on a regular mesh); the diagonal across
     two faces that share an edge lies on the surface where they are nearly flat and brings the
-    error to about 1-2 %.
+    error to about 2-3 %.
     """
     n = len(vertices)
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
@@ -95,17 +97,28 @@ def edge_graph(vertices: np.ndarray, faces: np.ndarray):
 
 def geodesic_patches(vertices: np.ndarray, faces: np.ndarray, samples: SurfaceSamples,
                      anchors_mm: np.ndarray, radius_mm: float) -> Patches:
-    """The samples within ``radius_mm`` (along the wall) of each (P, 3) anchor on the mesh.
+    """The samples within ``radius_mm`` (along the wall) of each (P, 3) anchor.
 
-    A sample's distance is the smallest over its face's corners of (corner's Dijkstra distance
-    + straight step to the sample). Dijkstra over the graph of :func:`edge_graph`
-    overestimates geodesics by 1-2 %.
+    Distances are Dijkstra's over the graph of :func:`edge_graph` of the (V, 3) / (F, 3) mesh
+    (2-3 % too long), with each anchor a node joined to its ``SAMPLE_VERTICES`` nearest
+    vertices by straight steps; a sample's distance is likewise the smallest over its nearest
+    vertices of (vertex distance + straight step). The mesh may be coarser than the one the
+    samples came from: it only carries distances.
     """
     graph, max_edge = edge_graph(vertices, faces)
-    source = cKDTree(vertices).query(anchors_mm)[1]
+    vtree = cKDTree(vertices)
+    n_v, n_a = len(vertices), len(anchors_mm)
+    a_step, a_near = vtree.query(anchors_mm, k=SAMPLE_VERTICES)         # (P, k)
+    a_step = np.maximum(a_step, 1e-9)        # sparse sums drop zeros, and with them the edge
+    rows = np.repeat(np.arange(n_v, n_v + n_a), SAMPLE_VERTICES)
+    extra = coo_matrix((np.concatenate([a_step.ravel(), a_step.ravel()]),
+                        (np.concatenate([rows, a_near.ravel()]), np.concatenate([a_near.ravel(), rows]))),
+                       shape=(n_v + n_a, n_v + n_a))
+    graph = _pad(graph, n_a) + extra.tocsr()
+    source = np.arange(n_v, n_v + n_a)
+    step, near = vtree.query(samples.points_mm, k=SAMPLE_VERTICES)      # (N, k)
     # Geodesic >= Euclidean: only samples in the Euclidean ball can be in the patch.
     candidates = cKDTree(samples.points_mm).query_ball_point(anchors_mm, radius_mm + 1e-9)
-    corners = faces[samples.triangles]                                   # (N, 3)
     index, dist, offsets = [], [], [0]
     for start in range(0, len(anchors_mm), DIJKSTRA_CHUNK):
         chunk = source[start:start + DIJKSTRA_CHUNK]
@@ -113,12 +126,19 @@ def geodesic_patches(vertices: np.ndarray, faces: np.ndarray, samples: SurfaceSa
         d_vertex = dijkstra(graph, directed=True, indices=chunk, limit=radius_mm + 2 * max_edge)
         for row, i in enumerate(range(start, start + len(chunk))):
             cand = np.asarray(candidates[i], np.int64)
-            # Measured from the anchor's nearest vertex: off by at most half an edge.
-            step = np.linalg.norm(samples.points_mm[cand, None] - vertices[corners[cand]], axis=2)
-            d = np.min(d_vertex[row][corners[cand]] + step, axis=1)
+            d = np.min(d_vertex[row][near[cand]] + step[cand], axis=1)
             inside = d <= radius_mm
             index.append(cand[inside])
             dist.append(d[inside])
             offsets.append(offsets[-1] + int(np.count_nonzero(inside)))
     return Patches(anchors_mm=np.asarray(anchors_mm, float), sample_index=np.concatenate(index),
                    geodesic_mm=np.concatenate(dist), offsets=np.asarray(offsets, np.int64))
+
+
+def _pad(graph, n_extra: int):
+    """The (V, V) CSR graph as (V + n_extra) square, the new nodes unconnected."""
+    from scipy.sparse import csr_matrix
+
+    n = graph.shape[0] + n_extra
+    indptr = np.concatenate([graph.indptr, np.full(n_extra, graph.indptr[-1])])
+    return csr_matrix((graph.data, graph.indices, indptr), shape=(n, n))

@@ -17,11 +17,14 @@ from colonmatch.ctc.sampling import poisson_disk_samples
 from colonmatch.ctc.segment import segment_lumen
 from colonmatch.ctc.settings import CTCSettings
 from colonmatch.ctc.store import PatchSet, write_patches
-from colonmatch.ctc.surface import extract_surface
+from colonmatch.ctc.surface import decimate, extract_surface
 from colonmatch.errors import InputError
 from colonmatch.io.atomic import atomic_dir
 from colonmatch.io.ct import CTVolume, read_ct
 
+# Triangle area (mm^2) of the coarse mesh that carries geodesic distances: edges of about
+# 2 mm, fine enough for a patch's rim, 5-10x fewer vertices for Dijkstra than the wall mesh.
+GEODESIC_MM2 = 2.0
 # An annotated polyp farther than this from the wall (beyond its own diameter) is not on this
 # colon: wrong frame (RAS instead of LPS?) or wrong case.
 POLYP_OFF_WALL_MM = 5.0
@@ -103,7 +106,9 @@ def extract_ctc(ct: str | Path | CTVolume, out_dir: str | Path, *, settings: CTC
         picked = farthest_point_centres(samples.points_mm, polyp_anchors, settings.n_patches)
         anchors = np.concatenate([polyp_anchors, samples.points_mm[picked]])
         # Step 4: geodesic patches and their labels.
-        cut = geodesic_patches(V, F, samples, anchors, settings.patch_radius_mm)
+        # Distances along the wall need no more detail than a triangle per GEODESIC_MM2.
+        V_g, F_g = decimate(V, F, max(int(surface.area_mm2 / GEODESIC_MM2), 1000))
+        cut = geodesic_patches(V_g, F_g, samples, anchors, settings.patch_radius_mm)
         ids = np.concatenate([polyp_ids, np.full(len(picked), -1, np.int64)])
         labels = label_patches(anchors, V, np.asarray(mesh.vertex_normals), ids, annotations, settings=settings)
         points = samples.points_mm[cut.sample_index]

@@ -75,15 +75,25 @@ def extract_surface(ct: CTVolume, lumen: Lumen, *, settings: CTCSettings = CTCSe
 
 
 def _decimate(mesh, target_triangles: int):
-    """Quadric-error decimation (Fast-Quadric-Mesh-Simplification: about 10x Open3D's speed
-    at 500k triangles, same error); open borders, where the colon leaves the image, stay put."""
-    import fast_simplification
     import open3d as o3d
 
-    V, F = fast_simplification.simplify(np.asarray(mesh.vertices), np.asarray(mesh.triangles, np.int32),
-                                        target_count=target_triangles, preserve_border=True)
-    V, F = _drop_fragments(V, _non_degenerate(F))
+    V, F = decimate(np.asarray(mesh.vertices), np.asarray(mesh.triangles), target_triangles)
     return o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(V), o3d.utility.Vector3iVector(F.astype(np.int32)))
+
+
+def decimate(vertices: np.ndarray, faces: np.ndarray, target_triangles: int) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric-error decimation of (V, 3) / (F, 3) arrays to about ``target_triangles``.
+
+    Fast-Quadric-Mesh-Simplification: about 10x Open3D's speed at 500k triangles, same error.
+    Open borders, where the colon leaves the image, stay put; winding is kept.
+    """
+    import fast_simplification
+
+    if len(faces) <= target_triangles:
+        return vertices, faces
+    V, F = fast_simplification.simplify(np.asarray(vertices, np.float64), np.asarray(faces, np.int32),
+                                        target_count=target_triangles, preserve_border=True)
+    return _drop_fragments(V, _non_degenerate(F))
 
 
 def _orient(verts: np.ndarray, faces: np.ndarray, into_lumen: np.ndarray) -> np.ndarray:
