@@ -1,0 +1,26 @@
+"""The colonmatch web viewer: the σ heatmap over the CTC colon, in a browser (viser).
+
+``serve(result_dir)`` starts it; ``colonmatch view DIR`` is the command line twin.
+"""
+
+from viewer.app import ViewerApp, ViewSettings, fly_to_pose, serve
+from viewer.colors import ColorScale, Interpolation, default_range, patch_interpolation
+from viewer.data import Camera, MethodScores, ResultData, find_result, load_result
+from viewer.glb import mesh_glb
+
+__all__ = [
+    "Camera",
+    "ColorScale",
+    "Interpolation",
+    "MethodScores",
+    "ResultData",
+    "ViewSettings",
+    "ViewerApp",
+    "default_range",
+    "find_result",
+    "fly_to_pose",
+    "load_result",
+    "mesh_glb",
+    "patch_interpolation",
+    "serve",
+]

@@ -1,0 +1,375 @@
+"""Load and check a result folder (docs/formats.md) into frozen dataclasses for the viewer.
+
+A result folder is what ``colonmatch run`` writes: ``ctc/`` (colon.ply, patches.npz),
+``score/`` (scores.csv, transforms.npz, summary.json) and ``recon/`` (cloud.ply, poses.txt,
+reconstruction.json). ``load_result`` also takes the score folder itself, finding ``ctc/``
+and ``recon/`` beside it. Required: the mesh, the patches and ``scores.csv``; everything
+else is optional and listed in ``ResultData.notes`` when missing. A present but corrupt file
+raises :class:`InputError` naming it.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from colonmatch.errors import InputError
+from viewer.ply import read_ply
+
+_SCORE_NAMES = ("score", "scores", "scoring")
+_RECON_NAMES = ("recon", "reconstruct", "reconstruction")
+_CTC_NAMES = ("ctc",)
+_REQUIRED_COLUMNS = ("patch_id", "method", "sigma")
+_FRAME_EXT = (".png", ".jpg", ".jpeg")
+
+
+@dataclasses.dataclass(frozen=True)
+class MethodScores:
+    """One method's σ over the P patches.
+
+    Attributes:
+        name: method name as in scores.csv.
+        sigma: (P,) σ in CT mm (NaN where the method gave none).
+        rank: (P,) 1 = lowest σ.
+        sigma_over_min: (P,) σ / min σ.
+        T_ct_oc: (P, 4, 4) the fitted OC→CT transform per patch, or None.
+    """
+
+    name: str
+    sigma: np.ndarray
+    rank: np.ndarray
+    sigma_over_min: np.ndarray
+    T_ct_oc: np.ndarray | None
+
+    @property
+    def best(self) -> int:
+        """Patch index of the lowest σ."""
+        return int(np.nanargmin(self.sigma))
+
+    def top(self, k: int) -> np.ndarray:
+        """(≤ k,) patch indices, lowest σ first."""
+        return np.argsort(np.where(np.isfinite(self.sigma), self.sigma, np.inf), kind="stable")[:k]
+
+
+@dataclasses.dataclass(frozen=True)
+class Camera:
+    """The OC sweep: poses in the reconstruction's frame, intrinsics, optional frame images.
+
+    Attributes:
+        T_oc_cam: (N, 4, 4) camera-to-OC-world poses (TUM ``T_world_cam`` of poses.txt).
+        fov_y: vertical field of view, radians (None when no intrinsics were found).
+        aspect: width / height.
+        frames: N image paths (or empty when no frames were found).
+    """
+
+    T_oc_cam: np.ndarray
+    fov_y: float | None
+    aspect: float
+    frames: tuple[Path, ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class ResultData:
+    """Everything the viewer shows, in CT physical mm (LPS) unless said otherwise.
+
+    Attributes:
+        root: the folder given.
+        vertices: (V, 3) float32 colon mesh vertices.
+        faces: (F, 3) int32 triangles.
+        vertex_normals: (V, 3) float32 unit normals into the lumen.
+        centers_mm: (P, 3) patch centres.
+        normals: (P, 3) patch normals, into the lumen.
+        labels: (P,) ``polyp`` / ``fold`` / ``wall``.
+        polyp_ids: (P,) annotated polyp id, -1 when none.
+        methods: per method σ, rank and transforms, in scores.csv order.
+        summary: summary.json's per-method dict (empty when missing).
+        cloud_oc: (M, 3) float32 OC cloud in its own frame, or None.
+        cloud_colors: (M, 3) uint8 colours of the cloud, or None.
+        camera: the OC sweep, or None.
+        target_polyp_id: the polyp the OC sweep looks at (truth.json), or None.
+        polyp_diameters: polyp id → diameter in mm, where known.
+        scores_csv: the scores.csv path (offered for download).
+        notes: what is missing (shown in the viewer, not an error).
+    """
+
+    root: Path
+    vertices: np.ndarray
+    faces: np.ndarray
+    vertex_normals: np.ndarray
+    centers_mm: np.ndarray
+    normals: np.ndarray
+    labels: np.ndarray
+    polyp_ids: np.ndarray
+    methods: tuple[MethodScores, ...]
+    summary: dict
+    cloud_oc: np.ndarray | None
+    cloud_colors: np.ndarray | None
+    camera: Camera | None
+    target_polyp_id: int | None
+    polyp_diameters: dict
+    scores_csv: Path
+    notes: tuple[str, ...]
+
+    @property
+    def method_names(self) -> tuple[str, ...]:
+        return tuple(m.name for m in self.methods)
+
+    def method(self, name: str) -> MethodScores:
+        for m in self.methods:
+            if m.name == name:
+                return m
+        raise KeyError(f"unknown method {name!r}; valid: {', '.join(self.method_names)}")
+
+    def correct_patch(self, method: MethodScores) -> int | None:
+        """The patch of the true polyp (truth.json's target), else the best polyp patch."""
+        polyp = np.flatnonzero(self.polyp_ids >= 0)
+        if self.target_polyp_id is not None:
+            hit = polyp[self.polyp_ids[polyp] == self.target_polyp_id]
+            if len(hit):
+                return int(hit[0])
+        if not len(polyp):
+            return None
+        return int(polyp[np.nanargmin(method.sigma[polyp])]) if np.isfinite(method.sigma[polyp]).any() \
+            else int(polyp[0])
+
+
+@dataclasses.dataclass(frozen=True)
+class ResultPaths:
+    root: Path
+    ctc: Path
+    score: Path
+    recon: Path | None
+
+
+def find_result(root: str | Path) -> ResultPaths:
+    """Locate the ctc, score and recon folders of a result folder (or of a score folder)."""
+    root = Path(root)
+    if not root.exists():
+        raise InputError(root, "result folder not found")
+    if not root.is_dir():
+        raise InputError(root, "not a folder (give the result folder that `colonmatch run` wrote)")
+    if (root / "scores.csv").is_file():
+        score, base = root, root.parent
+    else:
+        score = _first_dir(root, _SCORE_NAMES)
+        base = root
+        if score is None:
+            raise InputError(root, "no scores.csv here and no score/ folder: not a result folder "
+                             "(make one with `colonmatch run` or `colonmatch score`)")
+    ctc = _first_dir(base, _CTC_NAMES) or (base if (base / "colon.ply").is_file() else None)
+    if ctc is None:
+        raise InputError(root, f"no ctc/ folder (colon.ply, patches.npz) next to {score}")
+    return ResultPaths(root, ctc, score, _first_dir(base, _RECON_NAMES))
+
+
+def load_result(root: str | Path) -> ResultData:
+    """Read a result folder.
+
+    Raises:
+        InputError: naming the missing or corrupt file.
+    """
+    paths = find_result(root)
+    notes: list[str] = []
+    ply = read_ply(_need(paths.ctc / "colon.ply", "the CTC mesh"))
+    if len(ply.faces) == 0:
+        raise InputError(paths.ctc / "colon.ply", "the mesh has no triangles")
+    normals = ply.normals if ply.normals is not None else vertex_normals(ply.points, ply.faces)
+    patches = _load_patches(paths.ctc)
+    P = len(patches.centers_mm)
+    methods = _read_scores(_need(paths.score / "scores.csv", "the σ table"), P)
+    methods = _attach_transforms(paths.score / "transforms.npz", methods, notes)
+    summary = _read_json(paths.score / "summary.json", notes)
+    summary = summary.get("methods", summary) if isinstance(summary, dict) else {}
+    cloud = colors = camera = None
+    if paths.recon is None:
+        notes.append("no recon/ folder: the OC cloud and cameras are not shown")
+    else:
+        cloud, colors = _read_cloud(paths.recon / "cloud.ply", notes)
+        camera = _read_camera(paths, notes)
+    target, diameters = _read_truth(paths, notes)
+    return ResultData(
+        root=paths.root, vertices=ply.points, faces=ply.faces, vertex_normals=normals,
+        centers_mm=np.asarray(patches.centers_mm, float), normals=np.asarray(patches.normals, float),
+        labels=np.asarray(patches.labels).astype(str), polyp_ids=np.asarray(patches.polyp_ids, np.int64),
+        methods=methods, summary=summary, cloud_oc=cloud, cloud_colors=colors, camera=camera,
+        target_polyp_id=target, polyp_diameters=diameters, scores_csv=paths.score / "scores.csv",
+        notes=tuple(notes))
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V, 3) float32 area-weighted unit vertex normals, following the faces' winding."""
+    v = vertices.astype(np.float64)
+    fn = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+    n = np.zeros_like(v)
+    for j in range(3):
+        np.add.at(n, faces[:, j], fn)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    return n.astype(np.float32)
+
+
+def _first_dir(base: Path, names: tuple[str, ...]) -> Path | None:
+    return next((base / n for n in names if (base / n).is_dir()), None)
+
+
+def _need(path: Path, what: str) -> Path:
+    if not path.is_file():
+        raise InputError(path, f"missing: {what} is needed to show the result")
+    return path
+
+
+def _load_patches(ctc: Path):
+    _need(ctc / "patches.npz", "the CTC patches")
+    try:
+        from colonmatch.ctc import load_patches
+    except ImportError:      # the CTC stage is not installed: read the npz per docs/formats.md
+        return _load_patches_npz(ctc / "patches.npz")
+    return load_patches(ctc)
+
+
+def _load_patches_npz(path: Path):
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: z[k] for k in ("centers_mm", "normals", "labels", "polyp_ids")}
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
+        raise InputError(path, f"unreadable patches file ({type(exc).__name__}: {exc})") from None
+    return type("Patches", (), d)
+
+
+def _read_scores(path: Path, P: int) -> tuple[MethodScores, ...]:
+    try:
+        with open(path, newline="") as f:
+            reader = csv.DictReader(f)
+            missing = [c for c in _REQUIRED_COLUMNS if c not in (reader.fieldnames or ())]
+            if missing:
+                raise InputError(path, f"not a scores table: missing column(s) {', '.join(missing)}")
+            rows = list(reader)
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise InputError(path, f"unreadable scores table ({exc})") from None
+    if not rows:
+        raise InputError(path, "the scores table has no rows")
+    by_method: dict[str, np.ndarray] = {}
+    for lineno, r in enumerate(rows, 2):
+        try:
+            i, s = int(r["patch_id"]), float(r["sigma"])
+        except (TypeError, ValueError):
+            raise InputError(path, f"line {lineno}: patch_id or sigma is not a number") from None
+        if not 0 <= i < P:
+            raise InputError(path, f"line {lineno}: patch_id {i} outside the {P} CTC patches")
+        sig = by_method.setdefault(r["method"], np.full(P, np.nan))
+        sig[i] = s if s > 0 else np.nan
+    out = []
+    for name, sig in by_method.items():
+        if not np.isfinite(sig).any():
+            raise InputError(path, f"method {name!r} has no finite σ")
+        order = np.argsort(np.where(np.isfinite(sig), sig, np.inf), kind="stable")
+        rank = np.empty(P, np.int64)
+        rank[order] = np.arange(1, P + 1)
+        out.append(MethodScores(name, sig, rank, sig / np.nanmin(sig), None))
+    return tuple(out)
+
+
+def _attach_transforms(path: Path, methods, notes: list[str]) -> tuple[MethodScores, ...]:
+    if not path.is_file():
+        notes.append(f"no {path.name}: the OC cloud cannot be registered onto patches")
+        return methods
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            T = {k: z[k] for k in z.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise InputError(path, f"unreadable transforms ({type(exc).__name__}: {exc})") from None
+    out = []
+    for m in methods:
+        t = T.get(m.name)
+        if t is not None and (t.shape != (len(m.sigma), 4, 4) or not np.isfinite(t).all()):
+            raise InputError(path, f"{m.name!r}: expected ({len(m.sigma)}, 4, 4) finite "
+                             f"transforms, got shape {t.shape}")
+        if t is None:
+            notes.append(f"no transforms for {m.name!r} in {path.name}")
+        out.append(dataclasses.replace(m, T_ct_oc=t))
+    return tuple(out)
+
+
+def _read_json(path: Path, notes: list[str]):
+    if not path.is_file():
+        notes.append(f"no {path.name}")
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(path, f"corrupt JSON ({exc})") from None
+
+
+def _read_cloud(path: Path, notes: list[str]):
+    if not path.is_file():
+        notes.append(f"no {path.name}: the OC cloud is not shown")
+        return None, None
+    ply = read_ply(path)
+    if len(ply.points) == 0:
+        raise InputError(path, "the OC cloud has no points")
+    return ply.points, ply.colors
+
+
+def _read_camera(paths: ResultPaths, notes: list[str]) -> Camera | None:
+    from colonmatch.io.trajectory import read_tum
+
+    poses = paths.recon / "poses.txt"
+    if not poses.is_file():
+        notes.append("no recon/poses.txt: the OC cameras are not shown")
+        return None
+    _, T = read_tum(poses)
+    fov, aspect, width = None, 4 / 3, None
+    info = _read_json(paths.recon / "reconstruction.json", notes)
+    intr = info.get("intrinsics") if isinstance(info, dict) else None
+    if isinstance(intr, dict) and {"height", "width", "fy"} <= set(intr):
+        fov = float(2 * np.arctan2(intr["height"] / 2, intr["fy"]))
+        aspect, width = intr["width"] / intr["height"], intr["width"]
+    frames = _find_frames(paths, len(T), info if isinstance(info, dict) else {})
+    del width
+    return Camera(T, fov, aspect, frames)
+
+
+def _find_frames(paths: ResultPaths, n: int, info: dict) -> tuple[Path, ...]:
+    """Frame images for the N poses: recon/frames/, the result's frames/, or the case's."""
+    candidates = [paths.recon / "frames", paths.root / "frames"]
+    source = info.get("source")
+    if source:
+        candidates.append(Path(source))
+    case = _case_dir(paths)
+    if case is not None:
+        candidates.append(case / "frames")
+    for d in candidates:
+        if d.is_dir():
+            imgs = sorted(p for p in d.iterdir() if p.suffix.lower() in _FRAME_EXT)
+            if len(imgs) >= n:
+                return tuple(imgs[:n])
+    return ()
+
+
+def _case_dir(paths: ResultPaths) -> Path | None:
+    run = paths.root / "run.json"
+    if run.is_file():
+        try:
+            case = json.loads(run.read_text()).get("case")
+        except (OSError, json.JSONDecodeError):
+            case = None
+        if case and Path(case).is_dir():
+            return Path(case)
+    sibling = paths.root.parent / "case"
+    return sibling if sibling.is_dir() else None
+
+
+def _read_truth(paths: ResultPaths, notes: list[str]) -> tuple[int | None, dict]:
+    case = _case_dir(paths)
+    for p in (paths.root / "truth.json", case / "truth.json" if case else None):
+        if p is not None and p.is_file():
+            truth = _read_json(p, notes)
+            diam = {int(q["id"]): float(q["diameter_mm"]) for q in truth.get("polyps", [])
+                    if "id" in q and "diameter_mm" in q}
+            target = truth.get("target_polyp_id")
+            return (int(target) if target is not None else None), diam
+    return None, {}
