@@ -126,6 +126,8 @@ class ViewerApp:
             self.scale = ColorScale(lo, max(hi, lo * (1 + 1e-6) + 1e-9), log=use_log,
                                     cmap=s.cmap if cmap is None else cmap)
             self._update_heatmap()
+            if use_log != s.log:
+                self._update_chart()
 
     def select(self, patch_id: int) -> None:
         """Inspect patch ``patch_id``: its σ, rank, σ/σ_min, and the OC cloud registered onto it."""
@@ -213,7 +215,7 @@ class ViewerApp:
         self._markers.on_click(lambda ev: self._on_marker_click(ev))
         r = self.settings.marker_radius_mm
         self._best = scene.add_icosphere("/best", radius=3.0 * r, color=_BEST_RGB, opacity=0.85)
-        self._best_label = scene.add_label("/best/label", "best match", position=(0, 0, 4 * r))
+        self._best_label = scene.add_label("/best/label", "best match", anchor="bottom-left")
         self._sel = scene.add_icosphere("/selected", radius=2.2 * r, color=_SELECTED_RGB, wireframe=True)
         for k in np.flatnonzero(d.polyp_ids >= 0):
             pid = int(d.polyp_ids[k])
@@ -224,8 +226,8 @@ class ViewerApp:
                 text += " = true match"
                 scene.add_icosphere(f"/polyps/{pid}/true", radius=4.5 * r, color=_TRUE_RGB,
                                     wireframe=True, position=d.centers_mm[k])
-            scene.add_label(f"/polyps/{pid}/label", text,
-                            position=d.centers_mm[k] + d.normals[k] * 6 * r)
+            scene.add_label(f"/polyps/{pid}/label", text, anchor="top-right",
+                            position=d.centers_mm[k] + d.normals[k] * 2 * r)
 
     def _update_heatmap(self) -> None:
         d = self.data

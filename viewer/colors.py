@@ -34,7 +34,7 @@ class Interpolation:
     def __call__(self, values: np.ndarray) -> np.ndarray:
         """(P,) patch values → (V,) vertex values; NaN patches are left out of the mean."""
         vals = np.asarray(values, np.float64)[self.index]
-        w = np.where(np.isfinite(vals), self.weight, 0.0)
+        w = np.where(np.isfinite(vals), self.weight.astype(np.float64), 0.0)
         total = w.sum(1)
         out = np.einsum("vk,vk->v", w, np.nan_to_num(vals)) / np.where(total > 0, total, 1.0)
         return np.where(total > 0, out, np.nan)

@@ -13,8 +13,17 @@ import struct
 
 import numpy as np
 
-_FLOAT, _UBYTE, _UINT = 5126, 5121, 5125
+_FLOAT, _USHORT, _UINT = 5126, 5123, 5125
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
+
+
+def srgb_to_linear(c: np.ndarray) -> np.ndarray:
+    """sRGB-encoded values in [0, 1] to linear light (IEC 61966-2-1)."""
+    c = np.asarray(c, np.float64)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+_SRGB_TO_LINEAR16 = np.round(srgb_to_linear(np.arange(256) / 255) * 65535).astype(np.uint16)
 
 
 def mesh_glb(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, *,
@@ -25,15 +34,16 @@ def mesh_glb(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, *,
     Args:
         vertices: (V, 3) positions.
         faces: (F, 3) triangle vertex indices.
-        colors: (V, 3) uint8 vertex colours (COLOR_0, stored as normalised RGBA bytes).
+        colors: (V, 3) uint8 sRGB vertex colours. glTF's COLOR_0 is linear, so they are
+            stored linearised as normalised uint16 RGBA (8 bits would band the dark end).
         normals: (V, 3) unit vertex normals, or None to let the client shade flat.
         double_sided: mark the material double-sided.
         roughness: PBR roughness; metallic is 0.
     """
     V = len(vertices)
     pos = np.ascontiguousarray(vertices, np.float32).reshape(V, 3)
-    col = np.full((V, 4), 255, np.uint8)
-    col[:, :3] = np.asarray(colors, np.uint8).reshape(V, 3)
+    col = np.full((V, 4), 65535, np.uint16)
+    col[:, :3] = _SRGB_TO_LINEAR16[np.asarray(colors, np.uint8).reshape(V, 3)]
     idx = np.ascontiguousarray(faces, np.uint32).reshape(-1)
     if len(idx) and int(idx.max()) >= V:
         raise ValueError(f"face index {int(idx.max())} out of range for {V} vertices")
@@ -41,7 +51,7 @@ def mesh_glb(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, *,
     if normals is not None:
         attrs.append(("NORMAL", np.ascontiguousarray(normals, np.float32).reshape(V, 3),
                       _FLOAT, "VEC3", False))
-    attrs.append(("COLOR_0", col, _UBYTE, "VEC4", True))
+    attrs.append(("COLOR_0", col, _USHORT, "VEC4", True))
 
     blobs, views, accessors, offset = [], [], [], 0
     for name, arr, ctype, atype, normalized in [*attrs, ("indices", idx, _UINT, "SCALAR", False)]:
