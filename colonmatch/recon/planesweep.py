@@ -130,25 +130,25 @@ def local_std(image: np.ndarray, window: int) -> np.ndarray:
     return np.sqrt(np.maximum(var, 0.0))
 
 
-def _view_quad(Hinv: np.ndarray, w: int, h: int) -> np.ndarray | None:
-    """The view's image (one pixel in from the edge) in reference pixels (4, 2), or None
-    if it wraps behind the reference camera."""
+def _view_quads(H_invs: np.ndarray, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each view's image (one pixel in from the edge) in reference pixels: (V, 4, 2) and
+    (V,) bool, False where the quad wraps behind the reference camera."""
     corners = np.array([[1, 1, 1], [w - 2, 1, 1], [w - 2, h - 2, 1], [1, h - 2, 1]], float)
-    p = corners @ Hinv.T
-    if np.any(p[:, 2] <= 1e-9):
-        return None
-    return np.clip(p[:, :2] / p[:, 2:], -1e5, 1e5)
+    p = np.einsum("vij,cj->vci", H_invs, corners)
+    ok = (p[..., 2] > 1e-9).all(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        quads = np.clip(p[..., :2] / p[..., 2:], -1e5, 1e5)
+    return np.nan_to_num(quads), ok
 
 
-def _covers(H: np.ndarray, w: int, h: int) -> bool:
-    """True when every reference pixel lands inside the view."""
+def _covers(Hs: np.ndarray, w: int, h: int) -> np.ndarray:
+    """(V,) True where every reference pixel lands inside the view (Hs: (V, 3, 3))."""
     corners = np.array([[0, 0, 1], [w - 1, 0, 1], [0, h - 1, 1], [w - 1, h - 1, 1]], float)
-    p = corners @ H.T
-    if np.any(p[:, 2] <= 0):
-        return False
-    uv = p[:, :2] / p[:, 2:]
-    return bool(np.all((uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0)
-                       & (uv[:, 1] <= h - 1)))
+    p = np.einsum("vij,cj->vci", Hs, corners)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u, v = p[..., 0] / p[..., 2], p[..., 1] / p[..., 2]
+    inside = (p[..., 2] > 0) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+    return inside.all(axis=1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -245,25 +245,26 @@ def sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray, T_view_re
             np.copyto(Q, ref_sq)
         N.fill(0)
         n_full = 1
-        for img, H, H_inv in zip(prep, Hs, H_invs, strict=True):
+        covers = _covers(Hs, w, h)
+        quads, quad_ok = _view_quads(H_invs, w, h)
+        quads16 = np.rint(quads * 16).astype(np.int32)
+        for img, H, full, quad, q_ok in zip(prep, Hs, covers, quads16, quad_ok, strict=True):
             cv2.warpPerspective(img, H, (w, h), dst=warped, flags=_WARP_FLAGS,
                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            if _covers(H, w, h):
+            if full:
                 n_full += 1
                 cv2.accumulate(warped, S)
                 if cost != "zncc":
                     cv2.accumulateSquare(warped, Q)
                 continue
             # Partly outside the view: only pixels whose bilinear footprint lies inside count.
-            quad = _view_quad(H_inv, w, h)
-            if quad is None:
+            if not q_ok:
                 cv2.warpPerspective(ones, H, (w, h), dst=quad_mask, flags=cv2.INTER_NEAREST
                                     | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,
                                     borderValue=0)
             else:
                 quad_mask.fill(0)
-                cv2.fillConvexPoly(quad_mask, np.rint(quad * 16).astype(np.int32), 1,
-                                   lineType=cv2.LINE_8, shift=4)
+                cv2.fillConvexPoly(quad_mask, quad, 1, lineType=cv2.LINE_8, shift=4)
             cv2.accumulate(warped, S, mask=quad_mask)
             if cost != "zncc":
                 cv2.accumulateSquare(warped, Q, mask=quad_mask)
