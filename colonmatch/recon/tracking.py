@@ -295,7 +295,7 @@ def track_camera(frames: Frames, *, settings: TrackingSettings = TrackingSetting
             lo = max(0, f - settings.ba_window + 1)
             # Fixed frames just before the window anchor gauge and scale.
             T_cw = _ba(K, mp, T_cw, range(lo, f + 1), range(max(0, lo - settings.ba_window), f + 1),
-                       fixed_before=max(lo, 1), settings=settings, max_nfev=10)
+                       fixed_before=max(lo, 2), settings=settings, max_nfev=10)
     if settings.global_ba:
         T_cw = _ba(K, mp, T_cw, range(1, n), range(0, n), fixed_before=1, settings=settings,
                    max_nfev=25)
@@ -356,14 +356,26 @@ def _triangulate_new(K, mp, tracks, f, T_cw, first_seen, settings):
                 mp.X[int(ids[i])] = x
 
 
+def _bad_points(K, T_cw, X, of, op, ouv, n_points, max_err):
+    """(n_points,) True for points behind a camera or reprojecting worse than max_err."""
+    Xc = np.einsum("nij,nj->ni", T_cw[of, :3, :3], X[op]) + T_cw[of, :3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uvp = Xc[:, :2] / Xc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    err = np.linalg.norm(uvp - ouv, axis=1)
+    bad = np.zeros(n_points, bool)
+    np.logical_or.at(bad, op, ~(err <= max_err) | (Xc[:, 2] <= 1e-6))
+    return bad
+
+
 def _ba(K, mp, T_cw, window, obs_frames, *, fixed_before, settings, max_nfev=20):
     window_ids = set()
     for f in window:
         window_ids.update(int(t) for t in mp.tracks[f][0] if int(t) in mp.X)
-    if not window_ids:
+    free_frames = np.array([f for f in window if f >= fixed_before], int)
+    if not window_ids or len(free_frames) == 0:
         return T_cw
-    of, op, ouv = [], [], []
     order = {tid: j for j, tid in enumerate(sorted(window_ids))}
+    of, op, ouv = [], [], []
     for f in obs_frames:
         ids, uv = mp.tracks[f]
         for tid, p in zip(ids, uv, strict=True):
@@ -374,18 +386,14 @@ def _ba(K, mp, T_cw, window, obs_frames, *, fixed_before, settings, max_nfev=20)
                 ouv.append(p)
     X = np.array([mp.X[tid] for tid in order])
     of, op, ouv = np.asarray(of), np.asarray(op), np.asarray(ouv, float)
-    free_frames = np.array([f for f in window if f >= fixed_before], int)
-    if len(free_frames) == 0:
-        return T_cw
-    T_new, X_new = bundle_adjust(K, T_cw, X, of, op, ouv, free_frames, np.arange(len(X)),
+    # Gross outliers (a point behind a camera, a KLT jump) would wreck the solver: drop first.
+    gross = _bad_points(K, T_cw, X, of, op, ouv, len(X), 10 * settings.max_reproj_px)
+    keep_obs = ~gross[op]
+    T_new, X_new = bundle_adjust(K, T_cw, X, of[keep_obs], op[keep_obs], ouv[keep_obs],
+                                 free_frames, np.flatnonzero(~gross),
                                  huber_px=settings.max_reproj_px, max_nfev=max_nfev)
     # Points that still reproject badly are dropped from the map.
-    Xc = np.einsum("nij,nj->ni", T_new[of, :3, :3], X_new[op]) + T_new[of, :3, 3]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uvp = Xc[:, :2] / Xc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
-    err = np.linalg.norm(uvp - ouv, axis=1)
-    bad = np.zeros(len(X), bool)
-    np.logical_or.at(bad, op, (err > 3 * settings.max_reproj_px) | (Xc[:, 2] <= 0))
+    bad = gross | _bad_points(K, T_new, X_new, of, op, ouv, len(X), 3 * settings.max_reproj_px)
     for tid, j in order.items():
         if bad[j]:
             del mp.X[tid]
