@@ -154,6 +154,7 @@ def _mesh_area(V: np.ndarray, F: np.ndarray) -> float:
 def phantom_figures(case: Path, out: Path) -> None:
     """Run the stage on a phantom case and print what issue 3's Done-when asks for."""
     import open3d as o3d
+    from scipy.spatial import cKDTree
 
     from colonmatch.ctc import CTCSettings, extract_ctc
 
@@ -180,8 +181,10 @@ def phantom_figures(case: Path, out: Path) -> None:
         d = scene.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy()
         print(f"  surface to phantom.stl ({name}): median {np.median(d):.3f} mm, p95 "
               f"{np.percentile(d, 95):.3f} mm, max {d.max():.3f} mm   [issue 3: < 0.1, < 0.3]")
-    if true_wall.is_watertight():
-        print(f"  phantom.stl encloses {abs(true_wall.get_volume()) / 1000:.1f} ml")
+    # The closed wall's volume by the divergence theorem (a triangle soup is enough).
+    tri = np.asarray(true_wall.vertices)[np.asarray(true_wall.triangles)]
+    true_ml = abs(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum()) / 6000.0
+    print(f"  phantom.stl encloses {true_ml:.1f} ml; lumen measured {r.lumen_volume_ml:.1f} ml")
     if (case / "depth_gt").is_dir():
         target = truth.get("target_polyp_id")
         k = int(np.flatnonzero(ps.polyp_ids == target)[0]) if target is not None else 0
@@ -192,6 +195,8 @@ def phantom_figures(case: Path, out: Path) -> None:
               "from the polyp p50/p75/p90/p95 " + "/".join(
                   f"{v:.1f}" for v in ext["geodesic_percentiles_mm"].values()) + " mm; depth p5/p50/p95 "
               + "/".join(f"{v:.0f}" for v in ext["depth_percentiles_mm"].values()) + " mm")
+        nn = cKDTree(ps.centers_mm).query(ps.centers_mm, k=2)[0][:, 1]
+        print(f"  centre spacing: mean {nn.mean():.1f} mm, coefficient of variation {nn.std() / nn.mean():.3f}")
         print(f"  best-overlapping geodesic disc: radius {ext['best_iou_radius_mm']:.1f} mm "
               f"(IoU {ext['best_iou']:.2f}); IoU by radius " + ", ".join(
                   f"{r:g}:{v:.2f}" for r, v in ext["iou_by_radius"].items() if r % 10 == 0)

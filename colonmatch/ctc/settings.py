@@ -20,7 +20,7 @@ class CTCSettings:
             Measured on the paper phantom (``benchmarks/bench_ctc.py --phantom new``): the
             sweep's depth maps cover 8200 mm^2 of wall around the 15 mm polyp (equivalent disc
             radius 51 mm); the geodesic disc about the polyp that best overlaps it has a radius
-            of 50 mm (IoU 0.52), and out to 45 mm at least 83 % of the disc is seen.
+            of 50 mm (IoU 0.53), and out to 45 mm at least 84 % of the disc is seen.
         point_spacing_mm: Poisson-disk radius of the patch points (the even resampling);
             1.6 mm gives about 1500 points to a 50 mm patch.
         target_triangles: the mesh is decimated to this size when marching cubes gives more.
