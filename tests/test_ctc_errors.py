@@ -174,3 +174,15 @@ def test_load_patches_errors(tmp_path):
     np.savez(tmp_path / "patches.npz", centers_mm=np.zeros((2, 3)))
     with pytest.raises(InputError, match="missing"):
         load_patches(tmp_path)
+
+
+def test_scanner_padding_and_ct_file_are_accepted(tmp_path, torus_ct):
+    from colonmatch.ctc.segment import check_hu
+
+    _, ct = torus_ct
+    hu = ct.hu_zyx.copy()
+    hu[:, :2, :2] = -3024.0          # outside the scan circle, as scanners store it
+    assert check_hu(dataclasses.replace(ct, hu_zyx=hu), "ct")[0] == -3024.0
+    write_ct(tmp_path / "ct.nii.gz", dataclasses.replace(ct, hu_zyx=hu))
+    result = extract_ctc(tmp_path / "ct.nii.gz", tmp_path / "out", settings=SETTINGS)
+    assert len(result.patches) == SETTINGS.n_patches

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
 from colonmatch.ctc import PatchSet, load_patches, write_patches
@@ -129,3 +131,20 @@ def test_corrupt_patch_arrays_are_refused(tmp_path):
     np.savez(tmp_path / "patches.npz", **arrays)
     with pytest.raises(InputError, match="tumour"):
         load_patches(tmp_path)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.3, 3.0), st.integers(1, 400))
+def test_independent_set_is_a_maximal_poisson_disk_set(seed, radius, n):
+    from colonmatch.ctc.sampling import _maximal_independent_set
+
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(0, 10, (n, 3))
+    keep = _maximal_independent_set(pts, radius, rng)
+    tree = cKDTree(pts[keep])
+    if len(keep) > 1:
+        assert tree.query(pts[keep], k=2)[0][:, 1].min() >= radius
+    # Maximal: every dropped point has a kept one closer than the radius.
+    dropped = np.setdiff1d(np.arange(n), keep)
+    if len(dropped):
+        assert tree.query(pts[dropped])[0].max() < radius

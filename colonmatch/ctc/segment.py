@@ -82,7 +82,7 @@ def segment_lumen(ct: CTVolume, *, settings: CTCSettings = CTCSettings(),
     voxel_ml = float(np.prod(ct.spacing_xyz)) / 1000.0
     n_internal = int(np.count_nonzero(~outside))
     if seed_point_mm is not None:
-        k = _label_at_seed(ct, labels, np.asarray(seed_point_mm, float))
+        k = _label_at_seed(ct, labels, np.asarray(seed_point_mm, float), source)
     else:
         if n_internal == 0:
             raise InputError(source, "no air lumen: all air lies outside the body "
@@ -106,7 +106,7 @@ def segment_lumen(ct: CTVolume, *, settings: CTCSettings = CTCSettings(),
                  air_hu=float(np.median(hu_box[mask])), wall_hu=wall_hu, n_air_components=n_internal)
 
 
-def _label_at_seed(ct: CTVolume, labels: np.ndarray, seed_mm: np.ndarray) -> int:
+def _label_at_seed(ct: CTVolume, labels: np.ndarray, seed_mm: np.ndarray, source: str) -> int:
     if seed_mm.shape != (3,) or not np.all(np.isfinite(seed_mm)):
         raise InputError("--seed-point", f"expected three finite numbers X Y Z in mm, got {seed_mm}")
     ijk = np.rint(ct.physical_to_index(seed_mm[None])[0]).astype(int)
@@ -115,13 +115,13 @@ def _label_at_seed(ct: CTVolume, labels: np.ndarray, seed_mm: np.ndarray) -> int
         lo = ct.index_to_physical(np.zeros((1, 3)))[0]
         hi = ct.index_to_physical((shape_xyz - 1)[None].astype(float))[0]
         raise InputError("--seed-point", f"{np.round(seed_mm, 1).tolist()} mm lies outside the CT volume "
-                         f"(corners {np.round(lo, 1).tolist()} and {np.round(hi, 1).tolist()} mm)")
+                         f"{source} (corners {np.round(lo, 1).tolist()} and {np.round(hi, 1).tolist()} mm)")
     # The seed may sit a voxel or two into the wall: take the air nearest to it.
     i, j, k = ijk
     win = labels[max(k - 2, 0):k + 3, max(j - 2, 0):j + 3, max(i - 2, 0):i + 3]
     found = win[win > 0]
     if found.size == 0:
-        raise InputError("--seed-point", f"{np.round(seed_mm, 1).tolist()} mm is not in air "
+        raise InputError("--seed-point", f"{np.round(seed_mm, 1).tolist()} mm is not in air in {source} "
                          f"({float(ct.hu_zyx[k, j, i]):.0f} HU there)")
     return int(np.bincount(found).argmax())
 
