@@ -197,11 +197,14 @@ class ViewerApp:
     def _build_scene(self) -> None:
         d, scene = self.data, self.server.scene
         scene.set_up_direction("+z")
-        lo, hi = d.vertices.min(0), d.vertices.max(0)
-        centre, extent = (lo + hi) / 2, float(np.linalg.norm(hi - lo))
+        # Neutral light: the default environment map tints the colormap blue, and shadows
+        # from the default lights would darken the view from inside the lumen.
+        scene.configure_environment_map(None)
+        scene.configure_default_lights(enabled=True, cast_shadow=False)
+        scene.add_light_ambient("/light/ambient", intensity=1.6)
+        position, centre, extent = overview_camera(d.vertices)
         cam = self.server.initial_camera
-        cam.look_at = centre
-        cam.position = centre + np.array([0.3, -1.0, 0.6]) * extent * 0.8
+        cam.look_at, cam.position = centre, position
         cam.near, cam.far = max(extent * 1e-4, 0.05), extent * 20
         self._glb = None
         sphere_v, sphere_f = _icosphere()
@@ -256,7 +259,7 @@ class ViewerApp:
             col = _subsample(d.cloud_colors, self.settings.max_cloud_points) if d.cloud_colors is not None \
                 else np.array(_CLOUD_RGB, np.uint8)
             self.server.scene.add_point_cloud("/oc/cloud", _apply(T, pts).astype(np.float32), col,
-                                              point_size=0.5, precision="float32", point_shape="circle")
+                                              point_size=0.3, precision="float32", point_shape="circle")
         else:
             self.server.scene.remove_by_name("/oc/cloud")
         self._update_frustums(T)
@@ -277,7 +280,8 @@ class ViewerApp:
             q = R_to_quat(R @ _rotation_and_scale(T[:3, :3])[0])
             self._frustums.append(self.server.scene.add_camera_frustum(
                 f"/oc/cameras/{j:05d}", fov=float(fov), aspect=float(cam.aspect),
-                scale=self.settings.frustum_depth_mm, thickness=0.15, color=(255, 255, 255),
+                scale=self.settings.frustum_depth_mm * _frustum_unit(float(fov), float(cam.aspect)),
+                thickness=0.15, color=(255, 255, 255),
                 image=self._frame(j), wxyz=(q[3], q[0], q[1], q[2]),
                 position=s * R @ T[:3, 3] + T_ct_oc[:3, 3]))
 
@@ -474,6 +478,17 @@ class ViewerApp:
 
 
 
+def overview_camera(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(position, look_at, extent): the whole colon, seen along its least-spread axis."""
+    v = vertices[:: max(1, len(vertices) // 20000)].astype(np.float64)
+    centre = (v.min(0) + v.max(0)) / 2
+    extent = float(np.linalg.norm(v.max(0) - v.min(0)))
+    axes = np.linalg.svd(v - v.mean(0), full_matrices=False)[2]
+    view = axes[2] if axes[2][2] >= 0 else -axes[2]
+    view = view + 0.35 * np.array([0.0, 0.0, 1.0]) - 0.2 * axes[0]
+    return centre + view / np.linalg.norm(view) * extent * 0.75, centre, extent
+
+
 def fly_to_pose(center: np.ndarray, normal: np.ndarray, distance_mm: float
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Camera (position, look_at, up) ``distance_mm`` inside the lumen along the patch normal."""
@@ -519,6 +534,14 @@ def _free_port(host: str) -> int:
     with socket.socket() as s:
         s.bind((host, 0))
         return s.getsockname()[1]
+
+
+def _frustum_unit(fov: float, aspect: float) -> float:
+    """viser's frustum ``scale`` that puts the image plane 1 unit from the origin.
+
+    viser keeps the frustum's volume fixed (``_scene_handles.compute_canonical_frustum_size``).
+    """
+    return float(np.cbrt(np.tan(fov / 2) ** 2 * aspect / 3))
 
 
 def _apply(T: np.ndarray, points: np.ndarray) -> np.ndarray:
