@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.sparse import coo_matrix
+from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
@@ -137,8 +137,6 @@ def geodesic_patches(vertices: np.ndarray, faces: np.ndarray, samples: SurfaceSa
 
 def _pad(graph, n_extra: int):
     """The (V, V) CSR graph as (V + n_extra) square, the new nodes unconnected."""
-    from scipy.sparse import csr_matrix
-
     n = graph.shape[0] + n_extra
     indptr = np.concatenate([graph.indptr, np.full(n_extra, graph.indptr[-1])])
     return csr_matrix((graph.data, graph.indices, indptr), shape=(n, n))
