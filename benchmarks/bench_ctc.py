@@ -77,8 +77,9 @@ t0 = time.perf_counter()
 from colonmatch.ctc import CTCSettings, extract_ctc
 r = extract_ctc(sys.argv[1], sys.argv[2], settings=CTCSettings())
 wall = time.perf_counter() - t0
-peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-print(json.dumps({"wall_s": wall, "peak_rss_mb": peak_mb, "timings_s": r.timings_s,
+use = resource.getrusage(resource.RUSAGE_SELF)
+peak_mb, cpu_s = use.ru_maxrss / 1024.0, use.ru_utime + use.ru_stime
+print(json.dumps({"wall_s": wall, "peak_rss_mb": peak_mb, "cpu_s": cpu_s, "timings_s": r.timings_s,
                   "patches": len(r.patches), "lumen_ml": r.lumen_volume_ml, "triangles": r.n_triangles,
                   "area_cm2": r.area_mm2 / 100.0, "points_median": float(sorted(r.patches.n_points)[len(r.patches) // 2])}))
 """
@@ -240,7 +241,8 @@ def main() -> None:
         sys.exit(proc.stderr)
     r = json.loads(proc.stdout.strip().splitlines()[-1])
     print(f"CTC 512x512x400 -> {r['patches']} patches: {r['wall_s']:.1f} s wall (imports included), "
-          f"peak RSS {r['peak_rss_mb'] / 1024:.2f} GB   [issue 3: < 30 s, < 4 GB]")
+          f"peak RSS {r['peak_rss_mb'] / 1024:.2f} GB   [issue 3: < 30 s, < 4 GB]; "
+          f"CPU {r['cpu_s']:.1f} s (a shared machine stretches wall time, not CPU time)")
     print("  steps: " + ", ".join(f"{k} {v:.1f} s" for k, v in r["timings_s"].items()))
     print(f"  lumen {r['lumen_ml']:.0f} ml, wall {r['area_cm2']:.0f} cm^2, {r['triangles']} triangles, "
           f"median {r['points_median']:.0f} points a patch")
