@@ -66,3 +66,21 @@ def demo(
 
     result = RunResult(out / "result", {}, {}, out / "result" / "report.md")
     _print_ranking(result)
+
+
+@app.command("batch")
+def batch(
+    cases: list[Path] = typer.Argument(..., help="Case folders."),
+    out: Path = typer.Option(..., "--out", help="Batch folder (resumable: finished cases are kept)."),
+    poses: list[str] = typer.Option(["gt"], "--poses", help="Pose modes to run each case with (gt, track, auto)."),
+    method: list[str] = typer.Option(None, "--method", help="Scoring methods (default: all but pycpd)."),
+    scheduler: str = typer.Option(None, help="Address of an existing Dask scheduler."),
+    workers: int = typer.Option(1, help="Local Dask worker processes (each uses the machine's cores)."),
+) -> None:
+    """Score many cases × pose modes × methods on Dask into one resumable table."""
+    from colonmatch.run.batch import run_batch
+    from colonmatch.run.pipeline import RUN_METHODS
+
+    r = run_batch(cases, out, poses=poses, methods=tuple(method) if method else RUN_METHODS,
+                  scheduler=scheduler, workers=workers)
+    typer.echo(f"{r.n_done} run, {r.n_skipped} already done, {r.n_failed} failed → {r.table}")

@@ -1,0 +1,65 @@
+"""The OC view around the polyp: crop the fused cloud to the region the sweep fixates.
+
+The paper registers "the 3D reconstructed point cloud around the polyp"; a sweep keeps the
+polyp near the image centre, so the point closest (least squares) to all optical axes is the
+fixation point. Keeping points within a radius proportional to the camera's distance from it
+makes the crop independent of the reconstruction's scale, which is free when the poses were
+tracked. ``radius_ratio`` 0.6 crops 15 mm around a polyp seen from 25 mm.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class ROISettings:
+    radius_ratio: float = 0.6       # crop radius / median camera-to-fixation distance
+    max_points: int = 2500          # voxel-downsampled to about this many points
+    min_points: int = 200
+
+
+@dataclasses.dataclass(frozen=True)
+class ROIResult:
+    fixation_world: np.ndarray      # (3,)
+    radius: float                   # in the cloud's units
+    camera_distance: float          # median, cloud units
+    n_points: int
+
+
+def fixation_point(T_world_cam: np.ndarray) -> np.ndarray:
+    """Least-squares point nearest to every camera's optical axis (z), (N, 4, 4) → (3,)."""
+    c = T_world_cam[:, :3, 3]
+    d = T_world_cam[:, :3, 2]
+    A = np.eye(3)[None] - d[:, :, None] * d[:, None, :]
+    return np.linalg.solve(A.sum(0), np.einsum("nij,nj->i", A, c))
+
+
+def crop_to_roi(cloud, T_world_cam: np.ndarray, *, settings: ROISettings = ROISettings()):
+    """Crop and thin an Open3D PointCloud to the view around the fixated polyp.
+
+    Returns:
+        (cropped PointCloud with normals, ROIResult).
+    """
+    import open3d as o3d
+
+    from colonmatch.errors import InputError
+
+    pts = np.asarray(cloud.points)
+    f = fixation_point(T_world_cam)
+    # The fixation point of the axes may float in the lumen: snap to the nearest surface point.
+    f = pts[np.argmin(np.linalg.norm(pts - f, axis=1))]
+    cam_d = float(np.median(np.linalg.norm(T_world_cam[:, :3, 3] - f, axis=1)))
+    radius = settings.radius_ratio * cam_d
+    keep = np.flatnonzero(np.linalg.norm(pts - f, axis=1) <= radius)
+    if len(keep) < settings.min_points:
+        raise InputError("cloud", f"only {len(keep)} reconstructed points within {radius:.3g} of the "
+                         "fixated point: the reconstruction does not cover the polyp")
+    roi = cloud.select_by_index(o3d.utility.IntVector(keep.tolist()))
+    if len(keep) > settings.max_points:
+        # Voxel size for about max_points points on a surface patch: area / n = voxel².
+        voxel = np.sqrt(np.pi * radius**2 / settings.max_points)
+        roi = roi.voxel_down_sample(voxel)
+    return roi, ROIResult(f, radius, cam_d, len(roi.points))

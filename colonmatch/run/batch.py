@@ -1,0 +1,152 @@
+"""`run_batch`: many cases × settings through `run_case` on Dask, collected into one table.
+
+Each case's result folder is written atomically by `run_case`, so a folder with ``run.json``
+is finished: after a crash the batch skips it and loses nothing. The table is rebuilt from
+the finished folders at the end of every batch (CSV, one row per case, pose mode and method).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+from colonmatch.errors import InputError
+from colonmatch.run.pipeline import RUN_METHODS, RunSettings
+
+TABLE_FIELDS = ("case", "poses", "method", "best_patch", "best_label", "correct_polyp", "correct_patch",
+                "correct_rank", "top1", "top5", "top1_reported", "sigma_correct_mm",
+                "ratio_nearest_wrong_polyp", "time_s", "status")
+
+
+@dataclasses.dataclass(frozen=True)
+class BatchJob:
+    case: Path
+    poses: str
+    out: Path
+
+
+@dataclasses.dataclass(frozen=True)
+class BatchResult:
+    table: Path
+    n_done: int
+    n_skipped: int
+    n_failed: int
+
+
+def _run_one(job: BatchJob, methods: tuple[str, ...]) -> dict:
+    """One case on a worker; failures come back as a status line, not an exception."""
+    import traceback
+
+    from colonmatch.run.pipeline import run_case
+
+    try:
+        run_case(job.case, job.out, settings=RunSettings(poses=job.poses, methods=methods),
+                 echo=lambda *_: None)
+        return {"case": str(job.case), "poses": job.poses, "status": "ok"}
+    except InputError as exc:
+        return {"case": str(job.case), "poses": job.poses, "status": f"input error: {exc}"}
+    except Exception as exc:  # a crash in one case must not stop the batch
+        tb = traceback.format_exc(limit=3).replace("\n", " | ")
+        return {"case": str(job.case), "poses": job.poses, "status": f"failed: {exc!r} {tb}"}
+
+
+def rows_of(result_dir: Path, case: str, poses: str) -> list[dict]:
+    """Table rows of one finished result folder (one per method)."""
+    figs = json.loads((result_dir / "paper_figures.json").read_text())
+    summary = json.loads((result_dir / "score" / "summary.json").read_text())["methods"]
+    truth_polyp = None
+    run = json.loads((result_dir / "run.json").read_text())
+    truth_path = run["inputs"].get("truth")
+    if truth_path and Path(truth_path).is_file():
+        truth_polyp = json.loads(Path(truth_path).read_text()).get("target_polyp_id")
+    out = []
+    for f in figs:
+        s = summary[f["method"]]
+        which = s.get("which_polyp") or {}
+        out.append({
+            "case": case, "poses": poses, "method": f["method"], "best_patch": f["best_patch"],
+            "best_label": f["best_label"], "correct_polyp": truth_polyp,
+            "correct_patch": f["correct_patch"], "correct_rank": f["correct_rank"],
+            "top1": int(f["correct_rank"] == 1) if f["correct_rank"] else 0,
+            "top5": int(f["correct_rank"] is not None and f["correct_rank"] <= 5),
+            "top1_reported": int(which.get("polyp_id") == truth_polyp) if truth_polyp else "",
+            "sigma_correct_mm": f["sigma_correct_mm"], "ratio_nearest_wrong_polyp": f["ratio_other_polyp"],
+            "time_s": round(s["time_s"], 2), "status": "ok",
+        })
+    return out
+
+
+def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequence[str] = ("gt",),
+              methods: Sequence[str] = RUN_METHODS, scheduler: str | None = None, workers: int = 1,
+              progress: bool = True) -> BatchResult:
+    """Run every case with every pose mode; resumable; returns where the table is.
+
+    Args:
+        cases: case folders (what `colonmatch phantom` writes).
+        poses: pose modes for `run_case` (``gt``, ``track``, ``auto``).
+        scheduler: address of an existing Dask scheduler; None starts a LocalCluster with
+            ``workers`` single-threaded processes.
+    """
+    from dask.distributed import Client, LocalCluster, as_completed
+    from tqdm import tqdm
+
+    out_dir = Path(out_dir)
+    cases = [Path(c) for c in cases]
+    for c in cases:
+        if not c.is_dir():
+            raise InputError(c, "case folder not found")
+    names = [c.name for c in cases]
+    if len(set(names)) != len(names):
+        raise InputError("cases", "two case folders share a name; results would collide")
+    (out_dir / "cases").mkdir(parents=True, exist_ok=True)
+    jobs, skipped = [], 0
+    for c in cases:
+        for p in poses:
+            res = out_dir / "cases" / f"{c.name}__{p}"
+            if (res / "run.json").is_file():
+                skipped += 1
+                continue
+            jobs.append(BatchJob(c.resolve(), p, res))
+    failed: list[dict] = []
+    if jobs:
+        if scheduler:
+            client = Client(scheduler)
+            cluster = None
+        else:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, host="127.0.0.1")
+            client = Client(cluster)
+        try:
+            futures = [client.submit(_run_one, j, tuple(methods), pure=False) for j in jobs]
+            for fut in tqdm(as_completed(futures), total=len(futures), desc="batch", disable=not progress):
+                r = fut.result()
+                if r["status"] != "ok":
+                    failed.append(r)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    table = _write_table(out_dir, cases, poses, failed)
+    return BatchResult(table, len(jobs) - len(failed), skipped, len(failed))
+
+
+def _write_table(out_dir: Path, cases, poses, failed: list[dict]) -> Path:
+    from colonmatch.io.atomic import atomic_path
+
+    rows = []
+    for c in cases:
+        for p in poses:
+            res = out_dir / "cases" / f"{c.name}__{p}"
+            if (res / "run.json").is_file():
+                rows += rows_of(res, c.name, p)
+    for f in failed:
+        rows.append({"case": Path(f["case"]).name, "poses": f["poses"], "status": f["status"]})
+    path = out_dir / "results.csv"
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=TABLE_FIELDS, restval="")
+        w.writeheader()
+        w.writerows(rows)
+    return path
