@@ -305,3 +305,23 @@ def test_cli_bad_folder_is_one_line_exit_2(tmp_path, monkeypatch, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "nope: result folder not found" in err
+
+
+def test_frames_come_from_the_source_video_when_no_images(result, tmp_path):
+    cv2 = pytest.importorskip("cv2")
+    r = _copy(result, tmp_path)
+    shutil.rmtree(r / "recon" / "frames")
+    video = tmp_path / "video.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48))
+    for k in range(6):
+        w.write(np.full((48, 64, 3), 40 * k, np.uint8))
+    w.release()
+    info = {"intrinsics": {"width": 64, "height": 48, "fy": 40.0}, "source": str(video)}
+    (r / "recon" / "reconstruction.json").write_text(__import__("json").dumps(info))
+    d = load_result(r)
+    assert d.camera.frames == () and d.camera.video == video
+    from viewer.app import ViewerApp
+
+    frames = ViewerApp._video_frames(types.SimpleNamespace(
+        data=d, _frustum_indices=lambda: np.arange(6)))
+    assert sorted(frames) == list(range(6)) and abs(int(frames[5].mean()) - 200) < 10

@@ -259,7 +259,7 @@ class ViewerApp:
             col = _subsample(d.cloud_colors, self.settings.max_cloud_points) if d.cloud_colors is not None \
                 else np.array(_CLOUD_RGB, np.uint8)
             self.server.scene.add_point_cloud("/oc/cloud", _apply(T, pts).astype(np.float32), col,
-                                              point_size=0.3, precision="float32", point_shape="circle")
+                                              point_size=0.15, precision="float32", point_shape="circle")
         else:
             self.server.scene.remove_by_name("/oc/cloud")
         self._update_frustums(T)
@@ -274,8 +274,7 @@ class ViewerApp:
             return
         R, s = _rotation_and_scale(T_ct_oc[:3, :3])
         fov = cam.fov_y if cam.fov_y is not None else np.deg2rad(60)
-        n = len(cam.T_oc_cam)
-        for j in np.unique(np.linspace(0, n - 1, min(n, self.settings.max_frustums)).round().astype(int)):
+        for j in self._frustum_indices():
             T = cam.T_oc_cam[j]
             q = R_to_quat(R @ _rotation_and_scale(T[:3, :3])[0])
             self._frustums.append(self.server.scene.add_camera_frustum(
@@ -287,18 +286,43 @@ class ViewerApp:
 
     def _frame(self, j: int) -> np.ndarray | None:
         cam = self.data.camera
-        if not cam.frames:
+        if not cam.frames and cam.video is None:
             return None
         if j not in self._frame_cache:
             import cv2
 
-            img = cv2.imread(str(cam.frames[j]), cv2.IMREAD_COLOR)
+            if cam.frames:
+                img = cv2.imread(str(cam.frames[j]), cv2.IMREAD_COLOR)
+            else:
+                img = self._video_frames().get(j)
             if img is not None:
                 h, w = img.shape[:2]
                 W = min(w, self.settings.frame_width_px)
                 img = cv2.resize(img, (W, max(1, round(h * W / w))), interpolation=cv2.INTER_AREA)[..., ::-1]
             self._frame_cache[j] = None if img is None else np.ascontiguousarray(img)
         return self._frame_cache[j]
+
+    def _video_frames(self) -> dict[int, np.ndarray]:
+        """The drawn cameras' frames, decoded in one pass over the video (seeking is slow)."""
+        if not hasattr(self, "_video_cache"):
+            import cv2
+
+            wanted = set(self._frustum_indices().tolist())
+            cap, out, j = cv2.VideoCapture(str(self.data.camera.video)), {}, 0
+            while j <= max(wanted):
+                ok, img = cap.read() if j in wanted else (cap.grab(), None)
+                if not ok:
+                    break
+                if img is not None:
+                    out[j] = img
+                j += 1
+            cap.release()
+            self._video_cache = out
+        return self._video_cache
+
+    def _frustum_indices(self) -> np.ndarray:
+        n = len(self.data.camera.T_oc_cam)
+        return np.unique(np.linspace(0, n - 1, min(n, self.settings.max_frustums)).round().astype(int))
 
     # ----- panels -----
 

@@ -65,12 +65,15 @@ class Camera:
         fov_y: vertical field of view, radians (None when no intrinsics were found).
         aspect: width / height.
         frames: N image paths (or empty when no frames were found).
+        video: the reconstruction's source video when there are no image files and its frame
+            count matches the poses (frame ``j`` is pose ``j``), else None.
     """
 
     T_oc_cam: np.ndarray
     fov_y: float | None
     aspect: float
     frames: tuple[Path, ...]
+    video: Path | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -328,9 +331,25 @@ def _read_camera(paths: ResultPaths, notes: list[str]) -> Camera | None:
     if isinstance(intr, dict) and {"height", "width", "fy"} <= set(intr):
         fov = float(2 * np.arctan2(intr["height"] / 2, intr["fy"]))
         aspect, width = intr["width"] / intr["height"], intr["width"]
-    frames = _find_frames(paths, len(T), info if isinstance(info, dict) else {})
+    info = info if isinstance(info, dict) else {}
+    frames = _find_frames(paths, len(T), info)
     del width
-    return Camera(T, fov, aspect, frames)
+    video = None if frames else _find_video(info, len(T))
+    return Camera(T, fov, aspect, frames, video)
+
+
+def _find_video(info: dict, n: int) -> Path | None:
+    source = Path(str(info.get("source", "")))
+    if not source.is_file() or source.suffix.lower() not in (".mp4", ".avi", ".mov", ".mkv"):
+        return None
+    import cv2
+
+    cap = cv2.VideoCapture(str(source))
+    try:
+        count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    finally:
+        cap.release()
+    return source if count == n else None
 
 
 def _find_frames(paths: ResultPaths, n: int, info: dict) -> tuple[Path, ...]:
