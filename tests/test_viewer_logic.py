@@ -325,3 +325,30 @@ def test_frames_come_from_the_source_video_when_no_images(result, tmp_path):
     frames = ViewerApp._video_frames(types.SimpleNamespace(
         data=d, _frustum_indices=lambda: np.arange(6)))
     assert sorted(frames) == list(range(6)) and abs(int(frames[5].mean()) - 200) < 10
+
+
+def test_cli_view_serves_on_localhost(result):
+    import signal
+    import subprocess
+    import sys
+    import urllib.request
+
+    proc = subprocess.Popen([sys.executable, "-m", "colonmatch", "view", str(result.root), "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = []
+        for line in proc.stdout:
+            lines.append(line)
+            if line.startswith("open http"):
+                break
+        url = lines[-1].split()[1]
+        assert url.startswith("http://127.0.0.1:"), "".join(lines)
+        assert any("40 patches" in s for s in lines)
+        with urllib.request.urlopen(url, timeout=10) as r:
+            assert r.status == 200 and b"<html" in r.read(2000).lower()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
