@@ -1,1 +1,45 @@
-"""`colonmatch score`: registered when its stage lands."""
+"""`colonmatch score CLOUD CTC_DIR --out DIR [--method NAME ...]`: sigma of every patch."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from colonmatch.cli import app
+
+
+@app.command("score")
+def score_command(
+    cloud: Path = typer.Argument(..., help="OC point cloud (.ply/.pcd/.xyz), any frame and scale."),
+    ctc_dir: Path = typer.Argument(..., help="CTC folder written by `colonmatch ctc`."),
+    out: Path = typer.Option(..., "--out", help="Score folder to write."),
+    method: list[str] = typer.Option(None, "--method",
+                                     help="matcher, cpd, pycpd, icp-point, icp-plane, gicp "
+                                          "(repeat; default: matcher and cpd)."),
+    metric: bool = typer.Option(False, "--metric", help="The cloud is in mm: keep scale 1."),
+    seed: int = typer.Option(0, "--seed"),
+    workers: int = typer.Option(2, "--workers"),
+    overwrite: bool = typer.Option(False, "--overwrite"),
+) -> None:
+    """Register CLOUD to every CTC patch with each method; write scores.csv, transforms.npz,
+    summary.json."""
+    import dataclasses
+
+    from colonmatch.registration.methods import Settings
+    from colonmatch.scoring import DEFAULT_METHODS, score_to_dir
+
+    s = Settings(seed=seed, workers=workers)
+    if metric:
+        s = dataclasses.replace(s, init=dataclasses.replace(s.init, scale=False),
+                                cpd=dataclasses.replace(s.cpd, scale=False))
+    table = score_to_dir(cloud, ctc_dir, out, methods=tuple(method or DEFAULT_METHODS),
+                         overwrite=overwrite, settings=s)
+    for name, summ in table.summary().items():
+        b, w = summ["best_patch"], summ["which_polyp"]
+        line = (f"{name:10s} best patch {b['patch_id']} sigma {b['sigma_mm']:.3f} mm "
+                f"(margin {b['margin'] or 0:.1%}, p {b['probability']:.2f})")
+        if w:
+            line += f"; polyp {w['polyp_id']} (patch {w['patch_id']}, rank {w['rank_among_all']})"
+        typer.echo(line)
+    typer.echo(f"wrote {out}")

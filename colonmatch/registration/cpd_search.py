@@ -28,7 +28,7 @@ class SearchSettings:
     coarse_source: int = 150        # source points in the coarse stage
     coarse_target: int = 250        # patch points in the coarse stage
     coarse_iterations: int = 15
-    keep: int = 2                   # starts carried on to convergence
+    keep: int = 4                   # starts carried on (2 lost the true basin in a test)
     mid_source: int = 500           # an intermediate level before full resolution
     mid_target: int = 600
     prune: bool = True

@@ -22,7 +22,7 @@ from colonmatch.transforms import apply_T, umeyama
 class MatcherSettings:
     cap_mm: float = 2.0             # distances capped here in the cost (robust to outliers)
     trim: float = 0.9               # fraction of closest pairs used in each ICP step
-    icp_scale: bool = False         # refine the scale too (False: keep CPD's scale)
+    icp_scale: bool = True          # refine the scale too (False: keep CPD's scale)
     icp_iterations: int = 15
     score_source: int = 500         # source points for refining/scoring every patch
     final_top: int = 10             # best patches refined again with every source point

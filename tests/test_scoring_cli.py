@@ -1,0 +1,45 @@
+"""`colonmatch score`: bad input ends with one message and writes nothing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from colonmatch.cli import _register, app
+from colonmatch.errors import InputError
+from colonmatch.scoring import score_to_dir
+
+_register()
+
+
+def _write_cloud(path, points):
+    import open3d as o3d
+
+    o3d.io.write_point_cloud(str(path), o3d.geometry.PointCloud(
+        o3d.utility.Vector3dVector(np.asarray(points, float))))
+
+
+def test_ctc_folder_without_patches(tmp_path):
+    _write_cloud(tmp_path / "cloud.ply", np.random.default_rng(0).normal(size=(100, 3)))
+    (tmp_path / "ctc").mkdir()
+    with pytest.raises(InputError, match="patches"):
+        score_to_dir(tmp_path / "cloud.ply", tmp_path / "ctc", tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+def test_cli_reports_a_collinear_cloud_and_writes_nothing(tmp_path):
+    _write_cloud(tmp_path / "line.ply", np.outer(np.arange(30.0), [1, 0, 0]))
+    (tmp_path / "ctc").mkdir()
+    (tmp_path / "ctc" / "patches.npz").write_bytes(b"")
+    r = CliRunner().invoke(app, ["score", str(tmp_path / "line.ply"), str(tmp_path / "ctc"),
+                                 "--out", str(tmp_path / "out")])
+    assert r.exit_code != 0
+    assert not (tmp_path / "out").exists()
+
+
+def test_cli_unknown_method(tmp_path):
+    r = CliRunner().invoke(app, ["score", "a.ply", "b", "--out", str(tmp_path / "o"),
+                                 "--method", "nope"])
+    assert r.exit_code != 0
+    assert isinstance(r.exception, InputError) and "matcher" in str(r.exception)
