@@ -29,6 +29,7 @@ def phantom(
     frames: int = typer.Option(None, help="Number of video frames (default 48)."),
     camera: str = typer.Option(None, help="pinhole or fisheye (default: the preset's)."),
     progressive: bool = typer.Option(False, help="Progressive instead of interlaced video."),
+    fold_sweep: bool = typer.Option(False, help="Sweep around a fold, no polyp in view (the negative case)."),
     dicom: bool = typer.Option(False, help="Also write the CT as a DICOM series in ct_dicom/."),
     overwrite: bool = typer.Option(False, help="Replace OUT if it exists."),
 ) -> None:
@@ -46,6 +47,8 @@ def phantom(
         overrides["interlaced"] = False
     if dicom:
         overrides["write_dicom"] = True
+    if fold_sweep:
+        overrides["sweep_target"] = "fold"
     r = make_phantom(out, seed=seed, preset=preset, overwrite=overwrite, **overrides)
     typer.echo(f"phantom '{r.settings.preset}' seed {seed}: {r.out_dir} "
                f"({r.size_bytes / 1e6:.1f} MB, {r.n_frames} frames, {r.time_s:.1f} s)")

@@ -15,7 +15,7 @@ from colonmatch.io.trajectory import write_tum
 from data_tools.phantom.geometry import Colon, make_colon, make_mesh
 from data_tools.phantom.render import LightSettings, Renderer, expose
 from data_tools.phantom.settings import PhantomSettings, preset_settings
-from data_tools.phantom.sweep import polyp_frame, sweep_poses
+from data_tools.phantom.sweep import polyp_frame, sweep_poses, target_fold
 from data_tools.phantom.texture import make_texture
 
 
@@ -213,7 +213,9 @@ def _write_truth(tmp: Path, colon: Colon, settings: PhantomSettings, K: Intrinsi
     truth = {
         "preset": settings.preset, "seed": settings.seed, "units": "mm", "frame": "CT physical (LPS)",
         "length_mm": round(colon.length_mm, 4),
-        "polyps": polyps, "folds": folds, "target_polyp_id": settings.target_polyp + 1,
+        "polyps": polyps, "folds": folds,
+        "target_polyp_id": settings.target_polyp + 1 if settings.sweep_target == "polyp" else None,
+        "target_fold_id": target_fold(colon) + 1 if settings.sweep_target == "fold" else None,
         "video": {"file": "video.mp4", "width": settings.width, "height": settings.height,
                   "fps": settings.fps, "n_frames": settings.n_frames, "interlaced": settings.interlaced,
                   "depth_gt": "upper field" if settings.interlaced else "full frame",

@@ -22,6 +22,7 @@ class PhantomSettings:
     fold_height_mm: tuple[float, float] = (3.0, 8.0)
     polyp_diameters_mm: tuple[float, ...] = (8.0, 15.0)
     target_polyp: int = 1              # index into polyp_diameters_mm the sweep looks at
+    sweep_target: Literal["polyp", "fold"] = "polyp"   # "fold": the negative case, no polyp in view
     ds_mm: float = 0.5                 # mesh step along the centreline
     # CT.
     spacing_mm: tuple[float, float, float] = (0.7, 0.7, 1.0)

@@ -20,6 +20,26 @@ def polyp_frame(colon: Colon, index: int):
     return base, apex, n, T / np.linalg.norm(T)
 
 
+def fold_frame(colon: Colon, index: int):
+    """Ridge centre of fold ``index`` (as the polyp frame: base, top, normal, tangent)."""
+    f = colon.folds[index]
+    top = colon.wall_point(f.s_mm, f.theta_rad)
+    base = colon.wall_point(f.s_mm, f.theta_rad, with_polyps=False)
+    n = -colon.radial_direction(f.s_mm, f.theta_rad)
+    _, T, _, _ = colon.frame_at(f.s_mm)
+    T = T - np.dot(T, n) * n
+    return base, top, n, T / np.linalg.norm(T)
+
+
+def target_fold(colon: Colon) -> int:
+    """The highest fold at least 40 mm from every polyp: the negative case's target."""
+    ok = [i for i, f in enumerate(colon.folds)
+          if all(abs(f.s_mm - p.s_mm) > 40.0 for p in colon.polyps) and 30 < f.s_mm < colon.length_mm - 30]
+    if not ok:
+        ok = list(range(len(colon.folds)))
+    return max(ok, key=lambda i: colon.folds[i].height_mm)
+
+
 def sweep_poses(colon: Colon, settings: PhantomSettings, times_s: np.ndarray) -> np.ndarray:
     """(len(times), 4, 4) T_world_cam at ``times_s`` over a sweep lasting the whole video.
 
@@ -29,7 +49,10 @@ def sweep_poses(colon: Colon, settings: PhantomSettings, times_s: np.ndarray) ->
     so the polyp moves in the image. The sweep is shrunk until the tip stays 4 mm inside the
     lumen on the whole path.
     """
-    _, apex, n, T = polyp_frame(colon, settings.target_polyp)
+    if settings.sweep_target == "fold":
+        _, apex, n, T = fold_frame(colon, target_fold(colon))
+    else:
+        _, apex, n, T = polyp_frame(colon, settings.target_polyp)
     lateral = np.cross(n, T)
     duration = settings.n_frames / settings.fps
     u = np.clip(times_s / duration, 0.0, 1.0)
