@@ -24,7 +24,9 @@ class MatcherSettings:
     trim: float = 0.9               # fraction of closest pairs used in each ICP step
     icp_scale: bool = True          # refine the scale too (False: keep CPD's scale)
     icp_iterations: int = 15
-    score_source: int = 500         # source points for refining/scoring every patch
+    score_source: int = 400         # source points for refining/scoring every patch
+    icp_top: int = 40               # patches refined by ICP (best by the coarse alignment)
+    icp_starts: int = 4             # coarse starts refined per patch (2 lost the true one)
     final_top: int = 10             # best patches refined again with every source point
     final_iterations: int = 10
     scale_invariant: bool = True    # cost in source units x s_ref (no reward for shrinking)

@@ -235,10 +235,22 @@ class MatcherMethod:
                                           min(ms.score_source, len(problem.source)),
                                           replace=False)]
 
+        def precost(i):   # the coarse CPD alignments as they stand, no ICP yet
+            c = [surface_cost(problem.surface, small, T0, settings=ms, s_ref=s_ref)
+                 for T0 in coarse[i].T]
+            order = np.argsort([x[0] for x in c])[: ms.icp_starts]
+            return (c[order[0]][0], c[order[0]][1], coarse[i].T[order[0]]), order
+        pre = parallel_map(_timed(precost), range(problem.n), settings=st, desc="matcher pre")
+        pre_cost = np.array([p[0][0][0] for p in pre])
+        cand = set(np.argsort(pre_cost)[: ms.icp_top].tolist()) | set(
+            problem.polyp_patches.tolist())
+
         def one(i):
+            if i not in cand:      # pruned: far behind on the coarse alignment already
+                return pre[i][0][0]
             best = None
-            for T0 in coarse[i].T:
-                T = surface_icp(problem.surface, small, T0, settings=ms,
+            for k in pre[i][0][1]:
+                T = surface_icp(problem.surface, small, coarse[i].T[k], settings=ms,
                                 iterations=ms.icp_iterations)
                 cost, fit = surface_cost(problem.surface, small, T, settings=ms, s_ref=s_ref)
                 if best is None or cost < best[0]:
@@ -259,6 +271,7 @@ class MatcherMethod:
         out = []
         for i in range(problem.n):
             (c, fit, T), t = res[i]
+            t += pre[i][1]
             n_it = coarse[i].n_iterations + ms.icp_iterations
             if i in fin:
                 (c, fit, T), t2 = fin[i]
