@@ -49,17 +49,24 @@ def _scene(page) -> np.ndarray:
     return _rgb(page.screenshot(clip={"x": x0, "y": y0, "width": x1 - x0, "height": y1 - y0}))
 
 
-def heatmap_fraction(img: np.ndarray, cmap: str = "viridis") -> float:
-    """Share of pixels whose chromaticity is that of the colormap (shading changes only brightness)."""
+def heatmap_visible(img: np.ndarray, cmap: str = "viridis") -> bool:
+    """The canvas shows the colormap: coloured wall, in its hues, from both ends of it.
+
+    Shading changes brightness (and the lights tint a little), so pixels are compared by
+    chromaticity; the purple and the green-yellow ends must both be present.
+    """
     from viewer.colors import colormap_lut
 
     rgb = img.reshape(-1, 3).astype(float)
-    saturated = rgb.max(1) - rgb.min(1) > 40
+    sat = rgb[rgb.max(1) - rgb.min(1) > 30]
+    if len(sat) < 0.05 * len(rgb):
+        return False
     lut = colormap_lut(cmap).astype(float)
-    chroma = rgb[saturated] / np.maximum(rgb[saturated].sum(1, keepdims=True), 1)
-    lut_chroma = lut / lut.sum(1, keepdims=True)
-    d = np.linalg.norm(chroma[:, None, :] - lut_chroma[None, ::4, :], axis=2).min(1)
-    return float((d < 0.04).sum() / len(rgb))
+    chroma = sat / np.maximum(sat.sum(1, keepdims=True), 1)
+    d = np.linalg.norm(chroma[:, None, :] - (lut / lut.sum(1, keepdims=True))[None, ::4], axis=2).min(1)
+    purple = (sat[:, 2] > sat[:, 1]).mean()
+    green_yellow = (sat[:, 1] > sat[:, 2]).mean()
+    return bool((d < 0.06).sum() > 0.01 * len(rgb) and purple > 0.02 and green_yellow > 0.02)
 
 
 def cloud_pixels(img: np.ndarray) -> int:
@@ -95,7 +102,7 @@ def test_review_in_browser(browser, tmp_path):
         # The page loads and the canvas shows the heatmap's colours.
         def shows_heatmap():
             img = _scene(page)
-            return img if heatmap_fraction(img) > 0.03 else None
+            return img if heatmap_visible(img) else None
         _wait(shows_heatmap, 90, "the heatmap in the canvas")
         print(f"heatmap visible {time.perf_counter() - t0:.1f} s after page.goto")
         if os.environ.get("COLONMATCH_SCREENSHOT"):
@@ -129,7 +136,7 @@ def test_review_in_browser(browser, tmp_path):
         _wait(lambda: app.method == "icp-point", 20, "the method to change on the server")
         changed = _wait(lambda: (lambda im: im if np.abs(im - before).mean() > 3 else None)(_scene(page)),
                         30, "the colours to change")
-        assert heatmap_fraction(changed) > 0.03
+        assert heatmap_visible(changed)
         assert app.selected == res.best["icp-point"]
 
         # Clicking a patch marker in the canvas selects it: fly to a patch (its marker is then
@@ -166,7 +173,7 @@ def test_open_time_200k_vertices_370_patches(browser, tmp_path):
         page = browser.new_page(viewport=VIEWPORT)
         page.goto(app.url)
         page.wait_for_selector("canvas", timeout=30_000)
-        _wait(lambda: heatmap_fraction(_scene(page)) > 0.03, 120, "the 200k-vertex heatmap")
+        _wait(lambda: heatmap_visible(_scene(page)), 120, "the 200k-vertex heatmap")
         t_total = time.perf_counter() - t0
         print(f"server ready {t_server:.2f} s (app {app.open_time_s:.2f} s), "
               f"heatmap in the browser {t_total:.2f} s")

@@ -202,7 +202,8 @@ class ViewerApp:
         scene.configure_environment_map(None)
         scene.configure_default_lights(enabled=True, cast_shadow=False)
         scene.add_light_ambient("/light/ambient", intensity=1.6)
-        position, centre, extent = overview_camera(d.vertices)
+        best = self.scores.best
+        position, centre, extent = overview_camera(d.vertices, facing=-d.normals[best])
         cam = self.server.initial_camera
         cam.look_at, cam.position = centre, position
         cam.near, cam.far = max(extent * 1e-4, 0.05), extent * 20
@@ -502,14 +503,21 @@ class ViewerApp:
 
 
 
-def overview_camera(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """(position, look_at, extent): the whole colon, seen along its least-spread axis."""
+def overview_camera(vertices: np.ndarray, facing: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, float]:
+    """(position, look_at, extent): the whole colon from outside.
+
+    Seen along its least-spread axis, on the side ``facing`` points to (the outside of the
+    best match, so that it is in view), a little from above.
+    """
     v = vertices[:: max(1, len(vertices) // 20000)].astype(np.float64)
     centre = (v.min(0) + v.max(0)) / 2
     extent = float(np.linalg.norm(v.max(0) - v.min(0)))
-    axes = np.linalg.svd(v - v.mean(0), full_matrices=False)[2]
-    view = axes[2] if axes[2][2] >= 0 else -axes[2]
-    view = view + 0.35 * np.array([0.0, 0.0, 1.0]) - 0.2 * axes[0]
+    view = np.linalg.svd(v - v.mean(0), full_matrices=False)[2][2]
+    if facing is not None:
+        f = np.asarray(facing, float) / np.linalg.norm(facing)
+        view = (view if view @ f >= 0 else -view) + f
+    view = view / np.linalg.norm(view) + np.array([0.0, 0.0, 0.35])
     return centre + view / np.linalg.norm(view) * extent * 0.75, centre, extent
 
 
