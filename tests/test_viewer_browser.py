@@ -7,6 +7,7 @@ Set ``COLONMATCH_SCREENSHOT=path.png`` to keep the first screenshot (docs/img/vi
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import shutil
@@ -106,6 +107,8 @@ def test_review_in_browser(browser, tmp_path):
         _wait(shows_heatmap, 90, "the heatmap in the canvas")
         print(f"heatmap visible {time.perf_counter() - t0:.1f} s after page.goto")
         if os.environ.get("COLONMATCH_SCREENSHOT"):
+            with contextlib.suppress(Exception):      # the "Software WebGL" notice
+                page.locator(".mantine-Notification-root button").first.click(timeout=3000)
             time.sleep(2.0)                    # labels lay out a moment later
             page.screenshot(path=os.environ["COLONMATCH_SCREENSHOT"])
         assert len(app.server.get_clients()) == 1
