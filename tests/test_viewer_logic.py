@@ -261,9 +261,16 @@ def test_ranked_list_row_selects_and_overlays_cloud(app, result):
     T = app.scores.T_ct_oc[k]
     expect = app.data.cloud_oc @ T[:3, :3].T + T[:3, 3]
     np.testing.assert_allclose(cloud.points, expect, atol=1e-3)
+    # The cameras stay on the winning transform: frustum j is where T_ct_oc[best] @ T_oc_cam[j]
+    # puts camera j (rotation without the similarity's scale).
+    from colonmatch.transforms import quat_to_R
+
     assert len(app._frustums) == 6
-    # Frustum j sits where T_ct_oc @ T_oc_cam puts camera j.
-    np.testing.assert_allclose(app._frustums[0].position, (T @ app.data.camera.T_oc_cam[0])[:3, 3], atol=1e-6)
+    T_best = app.scores.T_ct_oc[app.scores.best]
+    T_cam = T_best @ app.data.camera.T_oc_cam[0]
+    np.testing.assert_allclose(app._frustums[0].position, T_cam[:3, 3], atol=1e-6)
+    w, x, y, z = app._frustums[0].wxyz
+    np.testing.assert_allclose(quat_to_R([x, y, z, w]), T_cam[:3, :3] / 1.3, atol=1e-6)
     app.select(result.polyp_patches[1])
 
 

@@ -183,6 +183,7 @@ class ViewerApp:
         with self._lock:
             self._update_heatmap()
             self._update_markers()
+            self._update_frustums()
             self._update_selection()
             self._update_ranked_list()
             self._update_chart()
@@ -263,16 +264,16 @@ class ViewerApp:
                                               point_size=0.15, precision="float32", point_shape="circle")
         else:
             self.server.scene.remove_by_name("/oc/cloud")
-        self._update_frustums(T)
 
-    def _update_frustums(self, T_ct_oc: np.ndarray) -> None:
-        """The OC sweep's cameras in CT space, through the selected patch's transform (Fig. 5)."""
-        cam = self.data.camera
+    def _update_frustums(self) -> None:
+        """The OC sweep's cameras in CT space, through the winning transform (Fig. 5)."""
+        cam, m = self.data.camera, self.scores
         for h in self._frustums:
             h.remove()
         self._frustums = []
-        if cam is None or not self._show_cameras.value:
+        if cam is None or m.T_ct_oc is None or not self._show_cameras.value:
             return
+        T_ct_oc = m.T_ct_oc[m.best]
         R, s = _rotation_and_scale(T_ct_oc[:3, :3])
         fov = cam.fov_y if cam.fov_y is not None else np.deg2rad(60)
         for j in self._frustum_indices():
@@ -344,7 +345,7 @@ class ViewerApp:
             self._fly = gui.add_button("Fly to (view from the lumen)")
             self._show_cloud = gui.add_checkbox("OC cloud on this patch", initial_value=True,
                                                 disabled=d.cloud_oc is None)
-            self._show_cameras = gui.add_checkbox("OC cameras (Fig. 5)", initial_value=True,
+            self._show_cameras = gui.add_checkbox("OC cameras on the match (Fig. 5)", initial_value=True,
                                                   disabled=d.camera is None)
             self._show_markers = gui.add_checkbox("Patch markers", initial_value=True)
         with gui.add_folder("Ranked list"):
@@ -368,7 +369,7 @@ class ViewerApp:
             lambda: self.set_scale(vmin=self._range.value[0], vmax=self._range.value[1])))
         self._fly.on_click(lambda ev: ev.client is not None and self.fly_to(ev.client))
         self._show_cloud.on_update(lambda _: self._update_selection())
-        self._show_cameras.on_update(lambda _: self._update_selection())
+        self._show_cameras.on_update(lambda _: self._update_frustums())
         self._show_markers.on_update(lambda _: setattr(self._markers, "visible", self._show_markers.value))
         for i, row in enumerate(self._rows):
             row.on_click(lambda _ev, i=i: self.select(int(self.scores.top(len(self._rows))[i])))
