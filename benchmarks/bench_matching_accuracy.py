@@ -109,10 +109,20 @@ def main() -> None:
                         polyp_top1=bool(polyp_idx[np.argmin(sig[polyp_idx])] == pidx),
                         time_s=m.time_s, sigma=float(sig[pidx]), sigma_min=float(sig.min()))
                 records.append(rec)
-                line = " ".join(f"{m}: rank {rec[m]['rank']:3d} {rec[m]['time_s']:5.1f}s"
+                line = " ".join(f"{m}: rank {rec[m]['rank']:3d} polyp-top1 "
+                                f"{int(rec[m]['polyp_top1'])} {rec[m]['time_s']:5.1f}s"
                                 for m in methods)
+                if args.json:
+                    args.json.write_text(json.dumps(records, indent=1))
                 print(f"[{len(records):2d}] {name} patch {pidx} ({diam:.1f} mm) view {v}: {line}",
                       flush=True)
+    table(records, methods, args)
+    if args.json:
+        args.json.write_text(json.dumps(records, indent=1))
+
+
+def table(records, methods, args) -> None:
+    """The markdown accuracy table."""
     print(f"\n{len(records)} clouds, {args.radius:g} mm patches, "
           f"{'synthetic tubes' if args.synthetic else 'random phantoms'}\n")
     print("| method | top-1 all patches | top-5 all patches | top-1 reported polyps | time/cloud s |")
@@ -123,8 +133,6 @@ def main() -> None:
         t = np.array([x[m]["time_s"] for x in records])
         print(f"| {m} | {np.mean(r == 1):.0%} ({(r == 1).sum()}/{len(r)}) | {np.mean(r <= 5):.0%} "
               f"| {p.mean():.0%} ({p.sum()}/{len(p)}) | {np.mean(t):.1f} |")
-    if args.json:
-        args.json.write_text(json.dumps(records, indent=1))
 
 
 if __name__ == "__main__":

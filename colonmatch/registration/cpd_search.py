@@ -32,8 +32,8 @@ class SearchSettings:
     mid_source: int = 500           # an intermediate level before full resolution
     mid_target: int = 600
     prune: bool = True
-    prune_top: int = 8              # always refine the best few coarse patches ...
-    prune_ratio: float = 1.25       # ... and all within this factor of the best coarse sigma
+    prune_top: int = 5              # always refine the best few coarse patches ...
+    prune_ratio: float = 1.1        # ... and all within this factor of the best coarse sigma
 
 
 @dataclasses.dataclass(frozen=True)
