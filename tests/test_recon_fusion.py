@@ -43,7 +43,8 @@ def test_inconsistent_depths_are_filtered():
     counts = consistency_counts(bad, T, K, n_neighbours=2, rel_depth_tol=0.01)
     assert (counts[2][20:40, 30:60] == 0).mean() > 0.9
     assert (counts[2][60:, :] >= 2).mean() > 0.9
-    res = fuse_depth_maps(bad, T, K, settings=FusionSettings(outlier_std=10.0))
+    strict = FusionSettings(rel_depth_tol=0.01, min_consistent=2, outlier_std=10.0)
+    res = fuse_depth_maps(bad, T, K, settings=strict)
     d = _distance_to_plane(scene, np.asarray(res.cloud.points))
     assert np.percentile(d, 99.5) < 0.1
 

@@ -29,8 +29,8 @@ class FusionSettings:
     """
 
     n_neighbours: int = 2
-    min_consistent: int = 2
-    rel_depth_tol: float = 0.01
+    min_consistent: int = 1
+    rel_depth_tol: float = 0.02
     voxel_rel: float = 0.005
     outlier_neighbours: int = 20
     outlier_std: float = 2.0
