@@ -43,3 +43,32 @@ def test_cli_unknown_method(tmp_path):
                                  "--method", "nope"])
     assert r.exit_code != 0
     assert isinstance(r.exception, InputError) and "matcher" in str(r.exception)
+
+
+def test_score_command_end_to_end(tmp_path):
+    """A CTC folder as `colonmatch ctc` writes it (write_patches, colon.ply) and a cloud file."""
+    import json
+
+    import open3d as o3d
+
+    from colonmatch.ctc import PatchSet, write_patches
+    from colonmatch.scoring.synthetic import cut_oc_view, extract_patches, synthetic_colon
+
+    colon = synthetic_colon(3, length_mm=110.0, n_polyps=2)
+    sp = extract_patches(colon, n_patches=30, radius_mm=15.0)
+    ctc = tmp_path / "ctc"
+    ctc.mkdir()
+    write_patches(ctc, PatchSet(sp.centers_mm, sp.normals, sp.labels, sp.polyp_ids, sp.offsets,
+                                sp.points_mm, sp.all_point_normals, sp.radius_mm, "{}"))
+    o3d.io.write_triangle_mesh(str(ctc / "colon.ply"), colon.mesh)
+    view = cut_oc_view(colon.mesh, colon.polyp_centers[0], colon.polyp_normals[0], seed=5,
+                       n_points=600)
+    _write_cloud(tmp_path / "cloud.ply", view.points)
+    r = CliRunner().invoke(app, ["score", str(tmp_path / "cloud.ply"), str(ctc), "--out",
+                                 str(tmp_path / "out"), "--method", "cpd"])
+    assert r.exit_code == 0, r.output
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s["methods"]["cpd"]["which_polyp"]["polyp_id"] == 0
+    r2 = CliRunner().invoke(app, ["score", str(tmp_path / "cloud.ply"), str(ctc), "--out",
+                                  str(tmp_path / "out"), "--method", "cpd"])
+    assert r2.exit_code != 0                      # exists, no --overwrite

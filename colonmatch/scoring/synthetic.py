@@ -24,7 +24,7 @@ class SimplePatchSet:
     polyp_ids: np.ndarray       # (P,) -1 when none
     offsets: np.ndarray         # (P + 1,) CSR rows into points_mm
     points_mm: np.ndarray       # (sum, 3) float32
-    point_normals_all: np.ndarray   # (sum, 3) float32 (PatchSet's ``point_normals`` array)
+    all_point_normals: np.ndarray   # (sum, 3) float32 (PatchSet's ``point_normals`` array)
     radius_mm: float
 
     def __len__(self) -> int:
@@ -34,7 +34,7 @@ class SimplePatchSet:
         return self.points_mm[self.offsets[i]:self.offsets[i + 1]]
 
     def point_normals(self, i: int) -> np.ndarray:
-        return self.point_normals_all[self.offsets[i]:self.offsets[i + 1]]
+        return self.all_point_normals[self.offsets[i]:self.offsets[i + 1]]
 
 
 @dataclasses.dataclass(frozen=True)
