@@ -281,6 +281,17 @@ def test_marker_click_selects_its_patch(app):
     app.select(app.scores.best)
 
 
+def test_wall_click_selects_the_nearest_patch(app):
+    pytest.importorskip("open3d")
+    k = 17
+    c = app.data.centers_mm[k]
+    origin = np.array([c[0], 0.0, 0.0])                 # on the tube's axis, inside the lumen
+    app._on_mesh_click(types.SimpleNamespace(ray_origin=tuple(origin), ray_direction=tuple(
+        (c - origin) / np.linalg.norm(c - origin)), client=None))
+    assert app.selected == k
+    app.select(app.scores.best)
+
+
 def test_fly_to_puts_camera_in_lumen_looking_at_patch(app):
     class Client:
         camera = types.SimpleNamespace(position=None, look_at=None, up_direction=None)
