@@ -71,6 +71,8 @@ class ViewerApp:
         self._raycaster = None
         self._frustums: list = []
         self._frame_cache: dict[int, np.ndarray | None] = {}
+        self._frames_thread: threading.Thread | None = None
+        self._frames_ready = threading.Event()
         self.interp = patch_interpolation(data.vertices, data.centers_mm, k=settings.neighbours,
                                           power=settings.power)
         first = self._default_method()
@@ -156,16 +158,11 @@ class ViewerApp:
 
     def export_html(self) -> str:
         """A standalone HTML page of the current scene (no server needed to open it)."""
-        ser = self.server.get_scene_serializer()
-        try:
-            return ser.as_html()
-        finally:
-            # The serializer keeps recording every later message until removed.
-            handles = getattr(getattr(self.server, "_websock_server", None), "_record_handles", None)
-            if isinstance(handles, list) and ser in handles:
-                handles.remove(ser)
+        return self.server.get_scene_serializer().as_html()   # serialize() unregisters it
 
     def stop(self) -> None:
+        if self._frames_thread is not None:
+            self._frames_thread.join(timeout=30)
         self.server.stop()
 
     def wait(self) -> None:
@@ -274,6 +271,7 @@ class ViewerApp:
         if cam is None or m.T_ct_oc is None or not self._show_cameras.value:
             return
         T_ct_oc = m.T_ct_oc[m.best]
+        with_images = self._frames_loaded()
         R, s = _rotation_and_scale(T_ct_oc[:3, :3])
         fov = cam.fov_y if cam.fov_y is not None else np.deg2rad(60)
         for j in self._frustum_indices():
@@ -283,8 +281,29 @@ class ViewerApp:
                 f"/oc/cameras/{j:05d}", fov=float(fov), aspect=float(cam.aspect),
                 scale=self.settings.frustum_depth_mm * _frustum_unit(float(fov), float(cam.aspect)),
                 thickness=0.15, color=(255, 255, 255),
-                image=self._frame(j), wxyz=(q[3], q[0], q[1], q[2]),
+                image=self._frame(j) if with_images else None, wxyz=(q[3], q[0], q[1], q[2]),
                 position=s * R @ T[:3, 3] + T_ct_oc[:3, 3]))
+
+    def _frames_loaded(self) -> bool:
+        """True once the frame images are decoded; the first call starts decoding them.
+
+        Decoding (a video pass, ~3 s for the phantom's 1920×540 sweep) runs in a thread so the
+        viewer opens at once; the frustums are redrawn with their images when it is done.
+        """
+        cam = self.data.camera
+        if not cam.frames and cam.video is None:
+            return False
+        if self._frames_thread is None:
+            def load():
+                for j in self._frustum_indices():
+                    self._frame(int(j))
+                self._frames_ready.set()
+                with self._lock:
+                    self._update_frustums()
+
+            self._frames_thread = threading.Thread(target=load, name="viewer-frames", daemon=True)
+            self._frames_thread.start()
+        return self._frames_ready.is_set()
 
     def _frame(self, j: int) -> np.ndarray | None:
         cam = self.data.camera
