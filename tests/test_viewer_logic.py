@@ -265,7 +265,7 @@ def test_ranked_list_row_selects_and_overlays_cloud(app, result):
     # puts camera j (rotation without the similarity's scale).
     from colonmatch.transforms import quat_to_R
 
-    assert len(app._frustums) == 6
+    assert len(app._frustums) == 6       # all of the six (at most max_frustums)
     T_best = app.scores.T_ct_oc[app.scores.best]
     T_cam = T_best @ app.data.camera.T_oc_cam[0]
     np.testing.assert_allclose(app._frustums[0].position, T_cam[:3, 3], atol=1e-6)

@@ -46,8 +46,8 @@ class ViewSettings:
     top_k: int = 10
     fly_distance_mm: float = 18.0
     marker_radius_mm: float = 1.2
-    frustum_depth_mm: float = 6.0
-    max_frustums: int = 24
+    frustum_depth_mm: float = 3.0
+    max_frustums: int = 12
     max_cloud_points: int = 60_000
     frame_width_px: int = 160
     cmap: str = "viridis"
@@ -280,7 +280,7 @@ class ViewerApp:
             self._frustums.append(self.server.scene.add_camera_frustum(
                 f"/oc/cameras/{j:05d}", fov=float(fov), aspect=float(cam.aspect),
                 scale=self.settings.frustum_depth_mm * _frustum_unit(float(fov), float(cam.aspect)),
-                thickness=0.15, color=(255, 255, 255),
+                thickness=0.05, color=(255, 255, 255),
                 image=self._frame(j) if with_images else None, wxyz=(q[3], q[0], q[1], q[2]),
                 position=s * R @ T[:3, 3] + T_ct_oc[:3, 3]))
 
