@@ -1,0 +1,65 @@
+"""The whole pipeline on a small phantom: run, report, batch (resumable) — marked slow."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from colonmatch.errors import InputError
+
+
+@pytest.fixture(scope="module")
+def e2e_case(tmp_path_factory):
+    from data_tools.phantom import make_phantom
+
+    out = tmp_path_factory.mktemp("e2e") / "paper_e2e"
+    make_phantom(out, seed=0, preset="paper", width=1280, height=360, n_frames=32, progress=False)
+    return out
+
+
+@pytest.mark.slow
+def test_run_and_batch_on_a_small_paper_phantom(e2e_case, tmp_path):
+    from colonmatch.run.batch import run_batch
+
+    methods = ("matcher", "cpd")
+    r1 = run_batch([e2e_case], tmp_path / "batch", poses=("gt",), methods=methods, progress=False)
+    assert (r1.n_done, r1.n_skipped, r1.n_failed) == (1, 0, 0)
+    res = tmp_path / "batch" / "cases" / "paper_e2e__gt"
+    for f in ("report.md", "report.html", "run.json", "score/scores.csv", "score/summary.json",
+              "ctc/patches.npz", "recon/cloud.ply", "figures/fig5_reconstruction.png"):
+        assert (res / f).is_file(), f
+    rows = list(csv.DictReader(open(r1.table)))
+    assert [r["method"] for r in rows] == list(methods) and all(r["status"] == "ok" for r in rows)
+    truth = json.loads((e2e_case / "truth.json").read_text())
+    figs = {f["method"]: f for f in json.loads((res / "paper_figures.json").read_text())}
+    # The 15 mm polyp is the sweep's target; its patch is scored and ranked by every method.
+    assert truth["target_polyp_id"] == 2
+    for f in figs.values():
+        assert f["correct_patch"] is not None and 1 <= f["correct_rank"] <= 370
+        assert np.isfinite(f["sigma_correct_mm"]) and f["sigma_correct_mm"] > 0
+    # Our matcher tells the two reported polyps apart: the 15 mm one wins.
+    assert figs["matcher"]["polyp_ratio"]["1"] > 1.0
+    # Resumed: nothing redone, the table is the same.
+    before = open(r1.table).read()
+    r2 = run_batch([e2e_case], tmp_path / "batch", poses=("gt",), methods=methods, progress=False)
+    assert (r2.n_done, r2.n_skipped) == (0, 1)
+    assert open(r2.table).read() == before
+
+
+def test_run_case_rejects_a_folder_without_ct(tmp_path):
+    from colonmatch.run import run_case
+
+    (tmp_path / "case").mkdir()
+    with pytest.raises(InputError, match="no CT"):
+        run_case(tmp_path / "case", tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+def test_batch_rejects_missing_case(tmp_path):
+    from colonmatch.run.batch import run_batch
+
+    with pytest.raises(InputError, match="case folder not found"):
+        run_batch([tmp_path / "nope"], tmp_path / "b")
