@@ -271,6 +271,8 @@ def test_ranked_list_row_selects_and_overlays_cloud(app, result):
     np.testing.assert_allclose(app._frustums[0].position, T_cam[:3, 3], atol=1e-6)
     w, x, y, z = app._frustums[0].wxyz
     np.testing.assert_allclose(quat_to_R([x, y, z, w]), T_cam[:3, :3] / 1.3, atol=1e-6)
+    assert app._frames_drawn.wait(30)                  # frame images, decoded in the background
+    assert app._frustums[0].image is not None and app._frustums[0].image.shape[1] == 64
     app.select(result.polyp_patches[1])
 
 

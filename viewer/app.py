@@ -72,7 +72,8 @@ class ViewerApp:
         self._frustums: list = []
         self._frame_cache: dict[int, np.ndarray | None] = {}
         self._frames_thread: threading.Thread | None = None
-        self._frames_ready = threading.Event()
+        self._frames_ready = threading.Event()      # images decoded
+        self._frames_drawn = threading.Event()      # ... and on the frustums
         self.interp = patch_interpolation(data.vertices, data.centers_mm, k=settings.neighbours,
                                           power=settings.power)
         first = self._default_method()
@@ -216,7 +217,7 @@ class ViewerApp:
             lod="off")
         self._markers.on_click(lambda ev: self._on_marker_click(ev))
         r = self.settings.marker_radius_mm
-        self._best = scene.add_icosphere("/best", radius=3.0 * r, color=_BEST_RGB, opacity=0.85)
+        self._best = scene.add_icosphere("/best", radius=2.5 * r, color=_BEST_RGB, opacity=0.6)
         self._best_label = scene.add_label("/best/label", "best match", anchor="bottom-left")
         self._sel = scene.add_icosphere("/selected", radius=2.2 * r, color=_SELECTED_RGB, wireframe=True)
         for k in np.flatnonzero(d.polyp_ids >= 0):
@@ -300,6 +301,7 @@ class ViewerApp:
                 self._frames_ready.set()
                 with self._lock:
                     self._update_frustums()
+                self._frames_drawn.set()
 
             self._frames_thread = threading.Thread(target=load, name="viewer-frames", daemon=True)
             self._frames_thread.start()
