@@ -117,3 +117,19 @@ def test_validate_accepts_open3d_clouds_with_normals(case):
     pcd.normals = o3d.utility.Vector3dVector(view.normals)
     P, n = validate_cloud(pcd)
     assert P.shape == view.points.shape and n is not None
+
+
+def test_pycpd_method_agrees_with_cpd_from_the_same_start():
+    """pycpd runs from cpd's best coarse start only; where cpd's best start is that one, the
+    converged sigma agrees (the stages differ: coarse-to-fine vs full resolution)."""
+    colon = synthetic_colon(3, length_mm=110.0, n_polyps=2)
+    patches = extract_patches(colon, n_patches=6, radius_mm=15.0)
+    view = cut_oc_view(colon.mesh, colon.polyp_centers[0], colon.polyp_normals[0], seed=5,
+                       n_points=400, polyp=0)
+    t = score(view.points, patches, methods=("cpd", "pycpd"), normals=view.normals,
+              settings=FAST)
+    a, b = t["cpd"], t["pycpd"]
+    same = [i for i in range(6) if a.results[i].start == b.results[i].start]
+    assert len(same) >= 2
+    for i in same:
+        assert a.sigma[i] == pytest.approx(b.sigma[i], rel=0.02)
