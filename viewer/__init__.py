@@ -3,9 +3,10 @@
 ``serve(result_dir)`` starts it; ``colonmatch view DIR`` is the command line twin.
 """
 
-from viewer.app import ViewerApp, ViewSettings, fly_to_pose, serve
+from viewer.app import ViewerApp, ViewSettings, serve
 from viewer.colors import ColorScale, Interpolation, default_range, patch_interpolation
 from viewer.data import Camera, MethodScores, ResultData, find_result, load_result
+from viewer.geometry import fly_to_pose, overview_camera
 from viewer.glb import mesh_glb
 
 __all__ = [
@@ -21,6 +22,7 @@ __all__ = [
     "fly_to_pose",
     "load_result",
     "mesh_glb",
+    "overview_camera",
     "patch_interpolation",
     "serve",
 ]

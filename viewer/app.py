@@ -15,10 +15,18 @@ from pathlib import Path
 
 import numpy as np
 
-from colonmatch.transforms import R_to_quat
+from colonmatch.transforms import R_to_quat, apply_T
 from viewer.colors import COLORMAPS, ColorScale, default_range, patch_interpolation
 from viewer.data import MethodScores, ResultData, load_result
+from viewer.geometry import (
+    fly_to_pose,
+    frustum_unit,
+    icosphere,
+    overview_camera,
+    rotation_and_scale,
+)
 from viewer.glb import mesh_glb
+from viewer.panels import polyp_table_markdown, ranked_label, selection_markdown, sigma_figure
 
 _MARKER_RGB = {"polyp": (230, 40, 40), "fold": (120, 170, 255), "wall": (235, 235, 235)}
 _BEST_RGB, _TRUE_RGB, _SELECTED_RGB, _CLOUD_RGB = (255, 190, 0), (40, 200, 80), (0, 220, 255), (255, 120, 60)
@@ -207,7 +215,7 @@ class ViewerApp:
         cam.look_at, cam.position = centre, position
         cam.near, cam.far = max(extent * 1e-4, 0.05), extent * 20
         self._glb = None
-        sphere_v, sphere_f = _icosphere()
+        sphere_v, sphere_f = icosphere()
         self._markers = scene.add_batched_meshes_simple(
             "/patches", sphere_v * self.settings.marker_radius_mm, sphere_f,
             batched_wxyzs=np.tile([1.0, 0, 0, 0], (len(d.centers_mm), 1)),
@@ -250,7 +258,7 @@ class ViewerApp:
         d, m, k = self.data, self.scores, self.selected
         self._sel.position = d.centers_mm[k]
         if hasattr(self, "_info"):
-            self._info.content = self._selection_markdown()
+            self._info.content = selection_markdown(self.data, self.scores, self.selected)
         T = m.T_ct_oc[k] if m.T_ct_oc is not None else None
         if T is None:
             return
@@ -258,7 +266,7 @@ class ViewerApp:
             pts = _subsample(d.cloud_oc, self.settings.max_cloud_points)
             col = _subsample(d.cloud_colors, self.settings.max_cloud_points) if d.cloud_colors is not None \
                 else np.array(_CLOUD_RGB, np.uint8)
-            self.server.scene.add_point_cloud("/oc/cloud", _apply(T, pts).astype(np.float32), col,
+            self.server.scene.add_point_cloud("/oc/cloud", apply_T(T, pts).astype(np.float32), col,
                                               point_size=0.15, precision="float32", point_shape="circle")
         else:
             self.server.scene.remove_by_name("/oc/cloud")
@@ -273,14 +281,14 @@ class ViewerApp:
             return
         T_ct_oc = m.T_ct_oc[m.best]
         with_images = self._frames_loaded()
-        R, s = _rotation_and_scale(T_ct_oc[:3, :3])
+        R, s = rotation_and_scale(T_ct_oc[:3, :3])
         fov = cam.fov_y if cam.fov_y is not None else np.deg2rad(60)
         for j in self._frustum_indices():
             T = cam.T_oc_cam[j]
-            q = R_to_quat(R @ _rotation_and_scale(T[:3, :3])[0])
+            q = R_to_quat(R @ rotation_and_scale(T[:3, :3])[0])
             self._frustums.append(self.server.scene.add_camera_frustum(
                 f"/oc/cameras/{j:05d}", fov=float(fov), aspect=float(cam.aspect),
-                scale=self.settings.frustum_depth_mm * _frustum_unit(float(fov), float(cam.aspect)),
+                scale=self.settings.frustum_depth_mm * frustum_unit(float(fov), float(cam.aspect)),
                 thickness=0.05, color=(255, 255, 255),
                 image=self._frame(j) if with_images else None, wxyz=(q[3], q[0], q[1], q[2]),
                 position=s * R @ T[:3, 3] + T_ct_oc[:3, 3]))
@@ -362,7 +370,7 @@ class ViewerApp:
                 self.scale.vmin, self.scale.vmax))
             self._legend = gui.add_html(self.scale.legend_html(f"σ of {self.method} (mm)"))
         with gui.add_folder("Selected patch"):
-            self._info = gui.add_markdown(self._selection_markdown())
+            self._info = gui.add_markdown(selection_markdown(self.data, self.scores, self.selected))
             self._fly = gui.add_button("Fly to (view from the lumen)")
             self._show_cloud = gui.add_checkbox("OC cloud on this patch", initial_value=True,
                                                 disabled=d.cloud_oc is None)
@@ -373,9 +381,9 @@ class ViewerApp:
             self._rows = [gui.add_button(f"#{i + 1}") for i in range(min(self.settings.top_k,
                                                                           len(d.centers_mm)))]
         with gui.add_folder("σ over all patches (Fig. 6)"):
-            self._chart = gui.add_plotly(self._figure(), aspect=1.2)
+            self._chart = gui.add_plotly(sigma_figure(self.data, self.scores, self.selected, log=self.scale.log), aspect=1.2)
         with gui.add_folder("Polyps (Table 1)"):
-            self._table = gui.add_markdown(self._table_markdown())
+            self._table = gui.add_markdown(polyp_table_markdown(self.data, self.scores))
         with gui.add_folder("Export"):
             self._download = gui.add_button("Download scores.csv")
             self._export = gui.add_button("Export scene as HTML")
@@ -424,80 +432,17 @@ class ViewerApp:
         return 0.0, float(np.ceil(hi / step) * step), step
 
     def _update_ranked_list(self) -> None:
-        m, d = self.scores, self.data
+        m = self.scores
         for row, k in zip(self._rows, m.top(len(self._rows)), strict=False):
-            tag = f" · polyp {d.polyp_ids[k]}" if d.polyp_ids[k] >= 0 else f" · {d.labels[k]}"
-            row.label = f"#{m.rank[k]}  patch {k}  σ {m.sigma[k]:.3g} mm{tag}"
-
-    def _selection_markdown(self) -> str:
-        d, m, k = self.data, self.scores, self.selected
-        polyp = f", polyp {d.polyp_ids[k]}" if d.polyp_ids[k] >= 0 else ""
-        true = " (true match)" if d.polyp_ids[k] >= 0 and d.polyp_ids[k] == d.target_polyp_id else ""
-        c = d.centers_mm[k]
-        return (f"**patch {k}** · {d.labels[k]}{polyp}{true}  \n"
-                f"σ = **{m.sigma[k]:.4g} mm** · rank **{m.rank[k]}** / {len(m.sigma)} · "
-                f"σ/σ_min = **{m.sigma_over_min[k]:.3g}**  \n"
-                f"centre ({c[0]:.1f}, {c[1]:.1f}, {c[2]:.1f}) mm · method `{self.method}`")
-
-    def _figure(self):
-        import plotly.graph_objects as go
-
-        d, m, k = self.data, self.scores, self.selected
-        x = np.arange(len(m.sigma))
-        fig = go.Figure()
-        fig.add_trace(go.Scatter(x=x, y=m.sigma, mode="markers", name="patches",
-                                 marker=dict(size=4, color="#888")))
-        polyp = np.flatnonzero(d.polyp_ids >= 0)
-        if len(polyp):
-            fig.add_trace(go.Scatter(x=polyp, y=m.sigma[polyp], mode="markers+text", name="polyp candidates",
-                                     text=[f"polyp {d.polyp_ids[i]}" for i in polyp], textposition="top center",
-                                     marker=dict(size=10, color="rgb(230,40,40)", symbol="diamond")))
-        correct = d.correct_patch(m)
-        if correct is not None and d.target_polyp_id is not None:
-            fig.add_trace(go.Scatter(x=[correct], y=[m.sigma[correct]], mode="markers", name="true polyp",
-                                     marker=dict(size=16, color="rgba(0,0,0,0)",
-                                                 line=dict(width=2, color="rgb(40,200,80)"))))
-        fig.add_trace(go.Scatter(x=[m.best], y=[m.sigma[m.best]], mode="markers", name="match (min σ)",
-                                 marker=dict(size=14, color="rgb(255,190,0)", symbol="star")))
-        fig.add_trace(go.Scatter(x=[k], y=[m.sigma[k]], mode="markers", name="selected",
-                                 marker=dict(size=12, color="rgba(0,0,0,0)",
-                                             line=dict(width=2, color="rgb(0,200,240)"))))
-        fig.update_layout(margin=dict(l=40, r=10, t=30, b=40), title=f"σ per patch ({self.method})",
-                          xaxis_title="patch", yaxis_title="σ (mm)", yaxis_type="log" if self.scale.log else "linear",
-                          legend=dict(orientation="h", y=-0.25), font=dict(size=10))
-        return fig
+            row.label = ranked_label(self.data, m, int(k))
 
     def _update_chart(self) -> None:
         if hasattr(self, "_chart"):
-            self._chart.figure = self._figure()
-
-    def _table_markdown(self) -> str:
-        """σ at each annotated polyp, absolute and over σ at the correct match (Table 1)."""
-        d = self.data
-        polyp = np.flatnonzero(d.polyp_ids >= 0)
-        if not len(polyp):
-            return "_No annotated polyps in the CTC patches._"
-        m = self.scores
-        correct = d.correct_patch(m)
-        note = "truth.json's target" if d.target_polyp_id is not None else "lowest-σ polyp (no truth.json)"
-        lines = [f"`{self.method}`; correct match = {note}", "",
-                 "| polyp | Ø mm | σ (mm) | σ / σ correct | rank |", "|---|---|---|---|---|"]
-        for i in polyp:
-            pid = int(d.polyp_ids[i])
-            ok = " ✓" if i == correct else ""
-            lines.append(f"| {pid}{ok} | {d.polyp_diameters.get(pid, '–')} | {m.sigma[i]:.4g} | "
-                         f"{m.sigma[i] / m.sigma[correct]:.3g} | {m.rank[i]} |")
-        lines += ["", "| method | best wrong / correct | correct rank |", "|---|---|---|"]
-        for mm in d.methods:
-            c = d.correct_patch(mm)
-            wrong = [i for i in polyp if i != c]
-            ratio = f"{np.nanmin(mm.sigma[wrong]) / mm.sigma[c]:.3g}" if wrong else "–"
-            lines.append(f"| {mm.name} | {ratio} | {mm.rank[c]} |")
-        return "\n".join(lines)
+            self._chart.figure = sigma_figure(self.data, self.scores, self.selected, log=self.scale.log)
 
     def _update_table(self) -> None:
         if hasattr(self, "_table"):
-            self._table.content = self._table_markdown()
+            self._table.content = polyp_table_markdown(self.data, self.scores)
 
     # ----- clicks -----
 
@@ -523,35 +468,6 @@ class ViewerApp:
         t = float(self._raycaster.cast_rays(ray)["t_hit"].numpy()[0])
         return origin + t * direction if np.isfinite(t) else None
 
-
-
-def overview_camera(vertices: np.ndarray, facing: np.ndarray | None = None
-                    ) -> tuple[np.ndarray, np.ndarray, float]:
-    """(position, look_at, extent): the whole colon from outside.
-
-    Seen along its least-spread axis, on the side ``facing`` points to (the outside of the
-    best match, so that it is in view), a little from above.
-    """
-    v = vertices[:: max(1, len(vertices) // 20000)].astype(np.float64)
-    centre = (v.min(0) + v.max(0)) / 2
-    extent = float(np.linalg.norm(v.max(0) - v.min(0)))
-    view = np.linalg.svd(v - v.mean(0), full_matrices=False)[2][2]
-    if facing is not None:
-        f = np.asarray(facing, float) / np.linalg.norm(facing)
-        view = (view if view @ f >= 0 else -view) + f
-    view = view / np.linalg.norm(view) + np.array([0.0, 0.0, 0.35])
-    return centre + view / np.linalg.norm(view) * extent * 0.75, centre, extent
-
-
-def fly_to_pose(center: np.ndarray, normal: np.ndarray, distance_mm: float
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Camera (position, look_at, up) ``distance_mm`` inside the lumen along the patch normal."""
-    n = np.asarray(normal, float) / np.linalg.norm(normal)
-    up = np.array([0.0, 0.0, 1.0])
-    up = up - n * (up @ n)
-    if np.linalg.norm(up) < 1e-6:
-        up = np.array([0.0, 1.0, 0.0]) - n * n[1]
-    return np.asarray(center, float) + n * distance_mm, np.asarray(center, float), up / np.linalg.norm(up)
 
 
 def serve(result_dir: str | Path, *, host: str = "127.0.0.1", port: int = 8080, block: bool = True,
@@ -590,39 +506,5 @@ def _free_port(host: str) -> int:
         return s.getsockname()[1]
 
 
-def _frustum_unit(fov: float, aspect: float) -> float:
-    """viser's frustum ``scale`` that puts the image plane 1 unit from the origin.
-
-    viser keeps the frustum's volume fixed (``_scene_handles.compute_canonical_frustum_size``).
-    """
-    return float(np.cbrt(np.tan(fov / 2) ** 2 * aspect / 3))
-
-
-def _apply(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    return points @ T[:3, :3].T + T[:3, 3]
-
-
-def _rotation_and_scale(A: np.ndarray) -> tuple[np.ndarray, float]:
-    """Nearest rotation R and uniform scale s with A ≈ s·R (similarity transforms)."""
-    U, S, Vt = np.linalg.svd(A)
-    R = U @ Vt
-    if np.linalg.det(R) < 0:
-        U[:, -1] *= -1
-        R = U @ Vt
-    return R, float(S.mean())
-
-
 def _subsample(a: np.ndarray, n: int) -> np.ndarray:
     return a if len(a) <= n else a[np.linspace(0, len(a) - 1, n).astype(int)]
-
-
-def _icosphere() -> tuple[np.ndarray, np.ndarray]:
-    """A unit icosahedron (12 vertices): cheap markers for hundreds of patches."""
-    p = (1 + 5 ** 0.5) / 2
-    v = np.array([[-1, p, 0], [1, p, 0], [-1, -p, 0], [1, -p, 0], [0, -1, p], [0, 1, p],
-                  [0, -1, -p], [0, 1, -p], [p, 0, -1], [p, 0, 1], [-p, 0, -1], [-p, 0, 1]], float)
-    v /= np.linalg.norm(v, axis=1, keepdims=True)
-    f = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
-                  [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8],
-                  [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]])
-    return v.astype(np.float32), f.astype(np.int32)
