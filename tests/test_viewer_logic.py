@@ -354,7 +354,8 @@ def test_cli_view_serves_on_localhost(result):
     import urllib.request
 
     proc = subprocess.Popen([sys.executable, "-m", "colonmatch", "view", str(result.root), "--port", "0"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            encoding="utf-8", errors="replace")
     try:
         lines = []
         for line in proc.stdout:

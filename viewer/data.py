@@ -192,7 +192,9 @@ def load_result(root: str | Path) -> ResultData:
     if paths.recon is None:
         notes.append("no recon/ folder: the OC cloud and cameras are not shown")
     else:
-        cloud, colors = _read_cloud(paths.recon / "cloud.ply", notes)
+        # The scored cloud (the view around the polyp) when the run cropped one.
+        roi = paths.recon / "cloud_roi.ply"
+        cloud, colors = _read_cloud(roi if roi.is_file() else paths.recon / "cloud.ply", notes)
         camera = _read_camera(paths, notes)
     target, diameters = _read_truth(paths, notes)
     return ResultData(

@@ -20,7 +20,7 @@ def reconstruct_cmd(
     planes: int = typer.Option(64, "--planes", help="Depth planes, uniform in inverse depth."),
     depth_range: tuple[float, float] | None = typer.Option(
         None, "--depth-range", help="MIN MAX depth; estimated from tracked points if omitted."),
-    cost: str = typer.Option("variance", "--cost", help="variance (paper, eq. 1-2) or zncc."),
+    cost: str = typer.Option("zncc", "--cost", help="zncc (robust to the moving light) or variance (paper, eq. 1-2)."),
     progressive: bool = typer.Option(False, "--progressive",
                                      help="Frames are not interlaced: keep full frames, "
                                           "half size."),

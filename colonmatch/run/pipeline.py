@@ -14,6 +14,7 @@ from pathlib import Path
 from colonmatch.ctc import CTCSettings
 from colonmatch.io.atomic import atomic_dir
 from colonmatch.recon import ReconSettings
+from colonmatch.recon.roi import ROISettings
 from colonmatch.registration.methods import Settings as ScoreSettings
 from colonmatch.run.case import find_case
 
@@ -28,6 +29,7 @@ class RunSettings:
     methods: tuple[str, ...] = RUN_METHODS
     ctc: CTCSettings = CTCSettings()
     recon: ReconSettings = ReconSettings()
+    roi: ROISettings = ROISettings()
     score: ScoreSettings = ScoreSettings()
 
 
@@ -72,10 +74,21 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
                             settings=settings.recon)
         timings["reconstruct"] = time.perf_counter() - t
         echo(f"      {len(recon.cloud.points)} points, {timings['reconstruct']:.1f} s")
+        # 2b. The OC view around the polyp: the region the sweep fixates, thinned.
+        import open3d as o3d
+
+        from colonmatch.recon.roi import crop_to_roi
+
+        roi_cloud, roi = crop_to_roi(recon.cloud, recon.T_world_cam, settings=settings.roi)
+        o3d.io.write_point_cloud(str(tmp / "recon" / "cloud_roi.ply"), roi_cloud)
+        (tmp / "recon" / "roi.json").write_text(json.dumps(
+            {"fixation_world": roi.fixation_world.tolist(), "radius": roi.radius,
+             "camera_distance": roi.camera_distance, "n_points": roi.n_points}, indent=2) + "\n")
+        echo(f"      OC view around the fixated point: {roi.n_points} points within {roi.radius:.3g}")
         # 3. Scoring: every method against every patch.
         echo(f"[3/4] scoring {len(ctc.patches)} patches with {', '.join(settings.methods)}")
         t = time.perf_counter()
-        table = score_to_dir(tmp / "recon" / "cloud.ply", tmp / "ctc", tmp / "score",
+        table = score_to_dir(tmp / "recon" / "cloud_roi.ply", tmp / "ctc", tmp / "score",
                              methods=settings.methods, settings=settings.score)
         timings["score"] = time.perf_counter() - t
         for m in table.methods:
