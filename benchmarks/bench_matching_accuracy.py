@@ -79,6 +79,8 @@ def main() -> None:
     ap.add_argument("--synthetic", action="store_true", help="synthetic tubes, not phantoms")
     ap.add_argument("--work", type=Path, default=None, help="folder for phantoms (cached)")
     ap.add_argument("--json", type=Path, default=None, help="write the per-cloud records here")
+    ap.add_argument("--set", action="append", default=[], metavar="STAGE.FIELD=VALUE",
+                    help="override a setting, e.g. matcher.icp_scale=False (an ablation)")
     args = ap.parse_args()
 
     from colonmatch.registration.methods import Settings
@@ -86,6 +88,15 @@ def main() -> None:
     from colonmatch.scoring.synthetic import cut_oc_view
 
     methods = tuple(args.methods.split(","))
+    settings = Settings(progress=False)
+    for kv in args.set:
+        import ast
+        import dataclasses
+
+        key, value = kv.split("=", 1)
+        stage, field = key.split(".")
+        sub = dataclasses.replace(getattr(settings, stage), **{field: ast.literal_eval(value)})
+        settings = dataclasses.replace(settings, **{stage: sub})
     work = args.work or Path(tempfile.mkdtemp(prefix="bench_acc_"))
     cases = (synthetic_cases(args.radius, args.clouds, args.views_per_polyp) if args.synthetic
              else phantom_cases(work, args.radius, args.clouds, args.views_per_polyp))
@@ -99,7 +110,7 @@ def main() -> None:
                 view = cut_oc_view(wall, center, normal, seed=1000 * j + v + 7,
                                    radius_mm=patches.radius_mm, n_points=args.points)
                 table = score(view.points, patches, methods=methods, surface=colon,
-                              normals=view.normals, settings=Settings(progress=False))
+                              normals=view.normals, settings=settings)
                 rec = dict(case=name, patch=pidx, diameter_mm=diam, view=v,
                            scale=float(np.cbrt(np.linalg.det(view.T_ct_oc[:3, :3]))))
                 for m in table.methods:
