@@ -61,5 +61,9 @@ def crop_to_roi(cloud, T_world_cam: np.ndarray, *, settings: ROISettings = ROISe
     if len(keep) > settings.max_points:
         # Voxel size for about max_points points on a surface patch: area / n = voxel².
         voxel = np.sqrt(np.pi * radius**2 / settings.max_points)
-        roi = roi.voxel_down_sample(voxel)
+        thin = roi.voxel_down_sample(voxel)
+        # A tilted or bumpy surface meets more voxels than its projected area: correct once.
+        if len(thin.points) > 1.2 * settings.max_points:
+            thin = roi.voxel_down_sample(voxel * np.sqrt(len(thin.points) / settings.max_points))
+        roi = thin
     return roi, ROIResult(f, radius, cam_d, len(roi.points))
