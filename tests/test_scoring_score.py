@@ -119,6 +119,7 @@ def test_validate_accepts_open3d_clouds_with_normals(case):
     assert P.shape == view.points.shape and n is not None
 
 
+@pytest.mark.slow
 def test_pycpd_method_agrees_with_cpd_from_the_same_start():
     """pycpd runs from cpd's best coarse start only; where cpd's best start is that one, the
     converged sigma agrees (the stages differ: coarse-to-fine vs full resolution)."""
