@@ -118,7 +118,9 @@ def main() -> None:
                     rec[m.method] = dict(
                         rank=int(m.rank[pidx]),
                         polyp_top1=bool(polyp_idx[np.argmin(sig[polyp_idx])] == pidx),
-                        time_s=m.time_s, sigma=float(sig[pidx]), sigma_min=float(sig.min()))
+                        time_s=m.time_s, sigma=float(sig[pidx]), sigma_min=float(sig.min()),
+                        sigmas=[round(float(x), 5) for x in sig])
+                rec["polyp_patches"] = polyp_idx.tolist()
                 records.append(rec)
                 line = " ".join(f"{m}: rank {rec[m]['rank']:3d} polyp-top1 "
                                 f"{int(rec[m]['polyp_top1'])} {rec[m]['time_s']:5.1f}s"
