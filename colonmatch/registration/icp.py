@@ -26,6 +26,7 @@ class ICPSettings:
     keep: int = 2
     coarse_source: int = 300        # source points in the coarse stage
     relative_rmse: float = 1e-6
+    scale: bool = True              # point-to-point estimates the scale; False: metric cloud
 
 
 def _pcd(points: np.ndarray, normals: np.ndarray | None = None):
@@ -37,12 +38,12 @@ def _pcd(points: np.ndarray, normals: np.ndarray | None = None):
     return pcd
 
 
-def _estimation(kind: IcpKind):
+def _estimation(kind: IcpKind, scale: bool = True):
     import open3d as o3d
 
     reg = o3d.pipelines.registration
     if kind == "point":
-        return reg.TransformationEstimationPointToPoint(with_scaling=True)
+        return reg.TransformationEstimationPointToPoint(with_scaling=scale)
     if kind == "plane":
         return reg.TransformationEstimationPointToPlane()
     return reg.TransformationEstimationForGeneralizedICP()
@@ -71,7 +72,7 @@ def icp(target: np.ndarray, target_normals: np.ndarray, source: np.ndarray,
     if settings.kind == "gicp":
         for p in (src, small, tgt):
             p.estimate_covariances(o3d.geometry.KDTreeSearchParamKNN(10))
-    est = _estimation(settings.kind)
+    est = _estimation(settings.kind, settings.scale)
     run = reg.registration_generalized_icp if settings.kind == "gicp" else reg.registration_icp
 
     def one(T0, iters, src=src):

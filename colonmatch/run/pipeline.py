@@ -31,6 +31,10 @@ class RunSettings:
     recon: ReconSettings = ReconSettings()
     roi: ROISettings = ROISettings()
     score: ScoreSettings = ScoreSettings()
+    # Given poses (EM tracker, SLAM with scale, ground truth) are in mm: then the registration
+    # keeps scale 1, which separates patches far better than a free scale. Tracked poses from
+    # monocular video have a free scale, so it is estimated. "auto" decides by the poses.
+    metric_scale: str = "auto"          # auto | yes | no
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,6 +43,13 @@ class RunResult:
     timings_s: dict
     summary: dict                       # score summary per method
     report_md: Path
+
+
+def fixed_scale(score: ScoreSettings) -> ScoreSettings:
+    """The scoring settings with scale 1 kept by every method (a metric reconstruction)."""
+    r = dataclasses.replace
+    return r(score, cpd=r(score.cpd, scale=False), init=r(score.init, scale=False),
+             matcher=r(score.matcher, icp_scale=False), icp=r(score.icp, scale=False))
 
 
 def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings = RunSettings(),
@@ -86,10 +97,13 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
              "camera_distance": roi.camera_distance, "n_points": roi.n_points}, indent=2) + "\n")
         echo(f"      OC view around the fixated point: {roi.n_points} points within {roi.radius:.3g}")
         # 3. Scoring: every method against every patch.
-        echo(f"[3/4] scoring {len(ctc.patches)} patches with {', '.join(settings.methods)}")
+        metric = settings.metric_scale == "yes" or (settings.metric_scale == "auto" and not recon.tracked)
+        score_settings = fixed_scale(settings.score) if metric else settings.score
+        echo(f"[3/4] scoring {len(ctc.patches)} patches with {', '.join(settings.methods)} "
+             f"({'scale fixed: metric poses' if metric else 'scale estimated: tracked poses'})")
         t = time.perf_counter()
         table = score_to_dir(tmp / "recon" / "cloud_roi.ply", tmp / "ctc", tmp / "score",
-                             methods=settings.methods, settings=settings.score)
+                             methods=settings.methods, settings=score_settings)
         timings["score"] = time.perf_counter() - t
         for m in table.methods:
             timings[f"score:{m.method}"] = m.time_s
