@@ -20,9 +20,14 @@ class CTCSettings:
             Measured on the paper phantom (``benchmarks/bench_ctc.py --phantom new``): the
             sweep's depth maps cover 8200 mm^2 of wall around the 15 mm polyp (equivalent disc
             radius 51 mm); the geodesic disc about the polyp that best overlaps it has a radius
-            of 50 mm (IoU 0.53), and out to 45 mm at least 84 % of the disc is seen.
+            of 50 mm (IoU 0.53), and out to 45 mm at least 84 % of the disc is seen. But the
+            reconstruction is accurate near the fixated polyp and worse far from it, and on the
+            paper phantom (ground-truth poses, fixed scale) CPD separates the two polyps better
+            with 17 mm patches (σ ratio 1.75, correct polyp first) than with 50 mm patches
+            (1.24). 17 mm is what the run crops the OC view to (0.6 × the 28 mm viewing
+            distance of the sweep).
         point_spacing_mm: Poisson-disk radius of the patch points (the even resampling);
-            1.6 mm gives about 1500 points to a 50 mm patch.
+            1.0 mm gives about 400 points to a 17 mm patch.
         target_triangles: the mesh is decimated to this size when marching cubes gives more.
         taubin_iterations: Taubin smoothing passes (lambda 0.5, mu -0.53); 0 disables it.
         min_lumen_ml: a smaller internal air component is not a distended colon.
@@ -36,8 +41,8 @@ class CTCSettings:
     air_threshold_hu: float = -800.0
     surface_level_hu: float = -500.0
     n_patches: int = 370
-    patch_radius_mm: float = 50.0
-    point_spacing_mm: float = 1.6
+    patch_radius_mm: float = 17.0
+    point_spacing_mm: float = 1.0
     target_triangles: int = 300_000
     taubin_iterations: int = 5
     min_lumen_ml: float = 0.5

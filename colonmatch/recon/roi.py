@@ -37,8 +37,12 @@ def fixation_point(T_world_cam: np.ndarray) -> np.ndarray:
     return np.linalg.solve(A.sum(0), np.einsum("nij,nj->i", A, c))
 
 
-def crop_to_roi(cloud, T_world_cam: np.ndarray, *, settings: ROISettings = ROISettings()):
+def crop_to_roi(cloud, T_world_cam: np.ndarray, *, settings: ROISettings = ROISettings(),
+                radius: float | None = None):
     """Crop and thin an Open3D PointCloud to the view around the fixated polyp.
+
+    ``radius`` (cloud units) overrides ``settings.radius_ratio`` — for a metric cloud, the
+    CTC patch radius in mm, so that both sides of the registration cover the same wall.
 
     Returns:
         (cropped PointCloud with normals, ROIResult).
@@ -52,7 +56,7 @@ def crop_to_roi(cloud, T_world_cam: np.ndarray, *, settings: ROISettings = ROISe
     # The fixation point of the axes may float in the lumen: snap to the nearest surface point.
     f = pts[np.argmin(np.linalg.norm(pts - f, axis=1))]
     cam_d = float(np.median(np.linalg.norm(T_world_cam[:, :3, 3] - f, axis=1)))
-    radius = settings.radius_ratio * cam_d
+    radius = settings.radius_ratio * cam_d if radius is None else float(radius)
     keep = np.flatnonzero(np.linalg.norm(pts - f, axis=1) <= radius)
     if len(keep) < settings.min_points:
         raise InputError("cloud", f"only {len(keep)} reconstructed points within {radius:.3g} of the "

@@ -90,14 +90,15 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
 
         from colonmatch.recon.roi import crop_to_roi
 
-        roi_cloud, roi = crop_to_roi(recon.cloud, recon.T_world_cam, settings=settings.roi)
+        metric = settings.metric_scale == "yes" or (settings.metric_scale == "auto" and not recon.tracked)
+        roi_cloud, roi = crop_to_roi(recon.cloud, recon.T_world_cam, settings=settings.roi,
+                                     radius=ctc.patches.radius_mm if metric else None)
         o3d.io.write_point_cloud(str(tmp / "recon" / "cloud_roi.ply"), roi_cloud)
         (tmp / "recon" / "roi.json").write_text(json.dumps(
             {"fixation_world": roi.fixation_world.tolist(), "radius": roi.radius,
              "camera_distance": roi.camera_distance, "n_points": roi.n_points}, indent=2) + "\n")
         echo(f"      OC view around the fixated point: {roi.n_points} points within {roi.radius:.3g}")
         # 3. Scoring: every method against every patch.
-        metric = settings.metric_scale == "yes" or (settings.metric_scale == "auto" and not recon.tracked)
         score_settings = fixed_scale(settings.score) if metric else settings.score
         echo(f"[3/4] scoring {len(ctc.patches)} patches with {', '.join(settings.methods)} "
              f"({'scale fixed: metric poses' if metric else 'scale estimated: tracked poses'})")
