@@ -129,12 +129,12 @@ def main() -> None:
                     args.json.write_text(json.dumps(records, indent=1))
                 print(f"[{len(records):2d}] {name} patch {pidx} ({diam:.1f} mm) view {v}: {line}",
                       flush=True)
-    table(records, methods, args)
+    print_table(records, methods, args)
     if args.json:
         args.json.write_text(json.dumps(records, indent=1))
 
 
-def table(records, methods, args) -> None:
+def print_table(records, methods, args) -> None:
     """The markdown accuracy table."""
     print(f"\n{len(records)} clouds, {args.radius:g} mm patches, "
           f"{'synthetic tubes' if args.synthetic else 'random phantoms'}\n")
