@@ -1,0 +1,33 @@
+"""colonmatch: match polyps seen in optical colonoscopy to CT colonography (Roth et al. 2014).
+
+Every command has a Python twin here, imported lazily so that ``import colonmatch`` stays light:
+
+- :func:`extract_ctc` (``colonmatch ctc``): CT → wall mesh and labelled patches.
+- :func:`reconstruct` (``colonmatch reconstruct``): OC frames → fused point cloud.
+- :func:`score` / :func:`score_to_dir` (``colonmatch score``): σ of every patch and method.
+- :func:`run_case` (``colonmatch run``), :func:`run_batch` (``colonmatch batch``).
+- :func:`load_patches`, :func:`read_ct`, :func:`read_tum`, :func:`read_intrinsics`.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+__version__ = "0.1.0"
+
+_EXPORTS = {
+    "extract_ctc": "colonmatch.ctc", "load_patches": "colonmatch.ctc", "CTCSettings": "colonmatch.ctc",
+    "reconstruct": "colonmatch.recon", "ReconSettings": "colonmatch.recon",
+    "score": "colonmatch.scoring", "score_to_dir": "colonmatch.scoring",
+    "run_case": "colonmatch.run", "RunSettings": "colonmatch.run",
+    "run_batch": "colonmatch.run.batch",
+    "read_ct": "colonmatch.io.ct", "read_tum": "colonmatch.io", "write_tum": "colonmatch.io",
+    "read_intrinsics": "colonmatch.io", "Intrinsics": "colonmatch.io", "InputError": "colonmatch.errors",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'colonmatch' has no attribute {name!r}")

@@ -13,3 +13,10 @@ def small_paper_case(tmp_path_factory):
     out = tmp_path_factory.mktemp("phantom") / "paper_small"
     make_phantom(out, seed=0, preset="paper", width=320, height=90, n_frames=6, progress=False)
     return out
+
+
+# Property tests draw the same examples on every run, so CI is deterministic.
+from hypothesis import settings as _hyp_settings  # noqa: E402
+
+_hyp_settings.register_profile("colonmatch", derandomize=True, deadline=None)
+_hyp_settings.load_profile("colonmatch")

@@ -62,7 +62,9 @@ def _maximal_independent_set(points: np.ndarray, radius: float, rng: np.random.G
         p_live = np.where(alive, priority, -1)
         nb_max = np.full(n, -1, np.int64)
         if len(dst):
-            red = np.maximum.reduceat(p_live[dst], indptr[:-1].clip(max=len(dst) - 1))
+            # A -1 sentinel keeps every segment whole: clipping the start indices to the last
+            # element instead cut the final element off the last point's segment.
+            red = np.maximum.reduceat(np.append(p_live[dst], -1), indptr[:-1])
             nb_max[has_nb] = red[has_nb]
         win = alive & (priority > nb_max)
         chosen |= win
