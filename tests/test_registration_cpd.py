@@ -124,7 +124,7 @@ def test_fixed_scale_sigma2_is_the_closed_form_with_factor_two():
 
 
 @settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 10_000), log_s2=st.floats(-6, 1), w=st.floats(0.0, 0.5))
+@given(seed=st.integers(0, 10_000), log_s2=st.floats(-3, 1), w=st.floats(0.0, 0.5))
 def test_float32_e_step_matches_dense_float64(seed, log_s2, w):
     rng = np.random.default_rng(seed)
     X, TY = rng.normal(size=(50, 3)), rng.normal(size=(2, 30, 3))

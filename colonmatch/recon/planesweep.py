@@ -58,7 +58,7 @@ class SweepSettings:
     n_views: int = 32
     n_planes: int = 64
     depth_range: tuple[float, float] | None = None
-    cost: CostName = "zncc"   # the paper's "variance" fails under the scope's moving light
+    cost: CostName = "variance"
     window: int | None = None
     max_ratio: float = 0.8
     min_margin: float = 0.02

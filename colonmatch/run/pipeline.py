@@ -13,7 +13,7 @@ from pathlib import Path
 
 from colonmatch.ctc import CTCSettings
 from colonmatch.io.atomic import atomic_dir
-from colonmatch.recon import ReconSettings
+from colonmatch.recon import ReconSettings, SweepSettings
 from colonmatch.recon.roi import ROISettings
 from colonmatch.registration.methods import Settings as ScoreSettings
 from colonmatch.run.case import find_case
@@ -28,7 +28,9 @@ class RunSettings:
     poses: str = "auto"                 # auto | track | gt | path to a TUM file
     methods: tuple[str, ...] = RUN_METHODS
     ctc: CTCSettings = CTCSettings()
-    recon: ReconSettings = ReconSettings()
+    # ZNCC, not the paper's variance cost: the scope's light moves with it, so brightness
+    # changes between views (paper phantom: 0.26 vs 0.95 mm median error, issue 4's note).
+    recon: ReconSettings = ReconSettings(sweep=SweepSettings(cost="zncc"))
     roi: ROISettings = ROISettings()
     score: ScoreSettings = ScoreSettings()
     # Given poses (EM tracker, SLAM with scale, ground truth) are in mm: then the registration
