@@ -61,7 +61,8 @@ def demo(
         typer.echo("[0/4] phantom (paper preset)")
         ph = make_phantom(tmp / "case", seed=seed, preset="paper")
         typer.echo(f"      {ph.size_bytes / 1e6:.0f} MB, {ph.time_s:.1f} s")
-        run_case(tmp / "case", tmp / "result", settings=RunSettings(poses=poses), echo=typer.echo)
+        run_case(tmp / "case", tmp / "result", settings=RunSettings(poses=poses), echo=typer.echo,
+                 display_dir=out / "result", display_case=out / "case")
     from colonmatch.run.pipeline import RunResult
 
     result = RunResult(out / "result", {}, {}, out / "result" / "report.md")

@@ -55,11 +55,13 @@ def fixed_scale(score: ScoreSettings) -> ScoreSettings:
 
 
 def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings = RunSettings(),
-             overwrite: bool = False, echo=print) -> RunResult:
+             overwrite: bool = False, echo=print, display_dir: str | Path | None = None,
+             display_case: str | Path | None = None) -> RunResult:
     """The whole pipeline on one case folder; writes ``out_dir`` atomically.
 
     ``out_dir`` gets ``ctc/``, ``recon/``, ``score/``, ``report.md``, ``report.html``,
-    ``figures/`` and ``run.json``.
+    ``figures/`` and ``run.json``. ``display_dir`` / ``display_case`` are the names the
+    report shows, when the caller writes through a temporary folder of its own.
     """
     from colonmatch.ctc import extract_ctc
     from colonmatch.recon import reconstruct
@@ -120,7 +122,8 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
             "settings": json.loads(json.dumps(dataclasses.asdict(settings), default=str)),
             "timings_s": timings}
         report = write_report(tmp, table=table, ctc=ctc, recon=recon, case=case, timings=timings,
-                              final_dir=Path(out_dir))
+                              final_dir=Path(display_dir or out_dir),
+                              case_name=str(display_case or case.root))
         timings["report"] = time.perf_counter() - t
         resolved["timings_s"] = timings
         (tmp / "run.json").write_text(json.dumps(resolved, indent=2) + "\n")

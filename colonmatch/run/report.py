@@ -97,7 +97,8 @@ def _fig5(cloud_pts: np.ndarray, T_world_cam: np.ndarray, path: Path) -> None:
     plt.close(fig)
 
 
-def write_report(out: Path, *, table, ctc, recon, case, timings: dict, final_dir: Path) -> Path:
+def write_report(out: Path, *, table, ctc, recon, case, timings: dict, final_dir: Path,
+                 case_name: str | None = None) -> Path:
     """Write report.md, report.html and figures/ into ``out``; returns the Markdown path."""
     figs = out / "figures"
     figs.mkdir(exist_ok=True)
@@ -113,7 +114,7 @@ def write_report(out: Path, *, table, ctc, recon, case, timings: dict, final_dir
     def name(pid):
         return f"{diam[pid]:g} mm polyp (id {pid})" if pid in diam else f"polyp {pid}"
 
-    lines = ["# colonmatch report", "", f"Case: `{case.root}`", ""]
+    lines = ["# colonmatch report", "", f"Case: `{case_name or case.root}`", ""]
     lines += ["## Which CTC structure is the OC view?", "",
               "| method | best patch | label | correct polyp's rank | σ at correct (mm) | "
               "σ at nearest wrong polyp / σ at correct | time (s) |", "|---|---|---|---|---|---|---|"]
