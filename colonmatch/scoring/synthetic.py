@@ -13,28 +13,7 @@ import dataclasses
 
 import numpy as np
 
-
-@dataclasses.dataclass(frozen=True)
-class SimplePatchSet:
-    """CTC patches with ``colonmatch.ctc.PatchSet``'s fields (docs/formats.md), P patches."""
-
-    centers_mm: np.ndarray      # (P, 3)
-    normals: np.ndarray         # (P, 3) into the lumen
-    labels: np.ndarray          # (P,) "polyp" / "fold" / "wall"
-    polyp_ids: np.ndarray       # (P,) -1 when none
-    offsets: np.ndarray         # (P + 1,) CSR rows into points_mm
-    points_mm: np.ndarray       # (sum, 3) float32
-    all_point_normals: np.ndarray   # (sum, 3) float32 (PatchSet's ``point_normals`` array)
-    radius_mm: float
-
-    def __len__(self) -> int:
-        return len(self.centers_mm)
-
-    def points(self, i: int) -> np.ndarray:
-        return self.points_mm[self.offsets[i]:self.offsets[i + 1]]
-
-    def point_normals(self, i: int) -> np.ndarray:
-        return self.all_point_normals[self.offsets[i]:self.offsets[i + 1]]
+from colonmatch.ctc.store import PatchSet
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,7 +93,7 @@ def synthetic_colon(seed: int, *, length_mm: float = 200.0, n_polyps: int = 3,
 
 
 def extract_patches(colon: SyntheticColon, *, n_patches: int = 370, radius_mm: float = 15.0,
-                    seed: int = 0) -> SimplePatchSet:
+                    seed: int = 0) -> PatchSet:
     """Evenly spread patches (farthest-point centres), one centred on each polyp."""
     V = np.asarray(colon.mesh.vertices)
     Nv = np.asarray(colon.mesh.vertex_normals)
@@ -140,9 +119,9 @@ def extract_patches(colon: SyntheticColon, *, n_patches: int = 370, radius_mm: f
         cn.append(n / np.linalg.norm(n))
     labels = np.array(["polyp"] * K + ["wall"] * (n_patches - K), dtype="<U8")
     ids = np.array(list(range(K)) + [-1] * (n_patches - K), dtype=np.int64)
-    return SimplePatchSet(np.array(cen), np.array(cn), labels, ids, np.array(offsets, np.int64),
+    return PatchSet(np.array(cen), np.array(cn), labels, ids, np.array(offsets, np.int64),
                           np.concatenate(pts).astype(np.float32),
-                          np.concatenate(nrm).astype(np.float32), float(radius_mm))
+                          np.concatenate(nrm).astype(np.float32), float(radius_mm), settings_json="{}")
 
 
 @dataclasses.dataclass(frozen=True)
