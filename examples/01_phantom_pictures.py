@@ -74,7 +74,7 @@ def mesh_picture(case: Path, out: Path) -> Path:
         ax.imshow(img.reshape(H, W, 3))
         Tcw = np.linalg.inv(T)
 
-        def project(p):
+        def project(p, Tcw=Tcw, f=f, W=W, H=H):
             pc = p @ Tcw[:3, :3].T + Tcw[:3, 3]
             return f * pc[..., 0] / pc[..., 2] + W / 2, f * pc[..., 1] / pc[..., 2] + H / 2
 
