@@ -63,6 +63,11 @@ def demo(
         typer.echo(f"      {ph.size_bytes / 1e6:.0f} MB, {ph.time_s:.1f} s")
         run_case(tmp / "case", tmp / "result", settings=RunSettings(poses=poses), echo=typer.echo,
                  display_dir=out / "result", display_case=out / "case")
+        tmp_names = (str(tmp.resolve()), str(tmp))
+    # run.json names its inputs by path: point them at the final folder, not the temporary one.
+    run_json = out / "result" / "run.json"
+    text = run_json.read_text().replace(tmp_names[0], str(out.resolve())).replace(tmp_names[1], str(out))
+    run_json.write_text(text)
     from colonmatch.run.pipeline import RunResult
 
     result = RunResult(out / "result", {}, {}, out / "result" / "report.md")
