@@ -50,16 +50,23 @@ def demo(
     out: Path = typer.Option(Path("demo_out"), "--out", help="Folder for the phantom and the result."),
     seed: int = typer.Option(0, help="Phantom seed."),
     poses: str = typer.Option("gt", help="gt (an ideal tracker), track (from the video), or auto."),
+    size: str = typer.Option(None, help="Video size WIDTHxHEIGHT (default the paper's 1920x540)."),
+    frames: int = typer.Option(None, help="Video frames (default 48)."),
     overwrite: bool = typer.Option(False, help="Replace OUT if it exists."),
 ) -> None:
     """The main job end to end: a `paper` phantom, then `run` on it, then the report."""
+    from colonmatch.cli.phantom import _parse_size
+
+    overrides = _parse_size(size)
+    if frames is not None:
+        overrides["n_frames"] = frames
     from colonmatch.io.atomic import atomic_dir
     from colonmatch.run import RunSettings, run_case
     from data_tools.phantom import make_phantom
 
     with atomic_dir(out, overwrite=overwrite) as tmp:
         typer.echo("[0/4] phantom (paper preset)")
-        ph = make_phantom(tmp / "case", seed=seed, preset="paper")
+        ph = make_phantom(tmp / "case", seed=seed, preset="paper", **overrides)
         typer.echo(f"      {ph.size_bytes / 1e6:.0f} MB, {ph.time_s:.1f} s")
         run_case(tmp / "case", tmp / "result", settings=RunSettings(poses=poses), echo=typer.echo,
                  display_dir=out / "result", display_case=out / "case")
