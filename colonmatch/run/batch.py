@@ -43,8 +43,11 @@ def _run_one(job: BatchJob, methods: tuple[str, ...]) -> dict:
     from colonmatch.run.pipeline import run_case
 
     try:
-        run_case(job.case, job.out, settings=RunSettings(poses=job.poses, methods=methods),
-                 echo=lambda *_: None)
+        from colonmatch.registration.methods import Settings
+
+        # One batch progress bar, not one per patch loop of every worker.
+        settings = RunSettings(poses=job.poses, methods=methods, score=Settings(progress=False))
+        run_case(job.case, job.out, settings=settings, echo=lambda *_: None)
         return {"case": str(job.case), "poses": job.poses, "status": "ok"}
     except InputError as exc:
         return {"case": str(job.case), "poses": job.poses, "status": f"input error: {exc}"}
