@@ -55,6 +55,8 @@ def demo(
     overwrite: bool = typer.Option(False, help="Replace OUT if it exists."),
 ) -> None:
     """The main job end to end: a `paper` phantom, then `run` on it, then the report."""
+    import dataclasses
+
     from colonmatch.cli.phantom import _parse_size
 
     overrides = _parse_size(size)
@@ -68,17 +70,15 @@ def demo(
         typer.echo("[0/4] phantom (paper preset)")
         ph = make_phantom(tmp / "case", seed=seed, preset="paper", **overrides)
         typer.echo(f"      {ph.size_bytes / 1e6:.0f} MB, {ph.time_s:.1f} s")
-        run_case(tmp / "case", tmp / "result", settings=RunSettings(poses=poses), echo=typer.echo,
-                 display_dir=out / "result", display_case=out / "case")
+        result = run_case(tmp / "case", tmp / "result", settings=RunSettings(poses=poses),
+                          echo=typer.echo, display_dir=out / "result", display_case=out / "case")
         tmp_names = (str(tmp.resolve()), str(tmp))
     # run.json names its inputs by path: point them at the final folder, not the temporary one.
     run_json = out / "result" / "run.json"
     text = run_json.read_text().replace(tmp_names[0], str(out.resolve())).replace(tmp_names[1], str(out))
     run_json.write_text(text)
-    from colonmatch.run.pipeline import RunResult
-
-    result = RunResult(out / "result", {}, {}, out / "result" / "report.md")
-    _print_ranking(result)
+    _print_ranking(dataclasses.replace(result, out_dir=out / "result",
+                                       report_md=out / "result" / result.report_md.name))
 
 
 @app.command("batch")

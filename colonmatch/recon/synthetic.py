@@ -51,11 +51,7 @@ class PlaneScene:
         H = K @ np.column_stack([R @ (s * e1), R @ (s * e2), R @ origin + t])
         img = cv2.warpPerspective(self.texture, H, (w, h), flags=cv2.INTER_LINEAR,
                                   borderMode=cv2.BORDER_REFLECT)
-        if vignette:
-            v, u = np.mgrid[0:h, 0:w]
-            r2 = ((u - K[0, 2]) / w) ** 2 + ((v - K[1, 2]) / h) ** 2
-            img = img * (1.0 - vignette * r2 / 0.5)
-        return np.clip(img * gain, 0, 255).astype(np.uint8)
+        return _expose(img, K, gain, vignette)
 
     def depth(self, K: np.ndarray, T_world_cam: np.ndarray, size: tuple[int, int]) -> np.ndarray:
         """(H, W) float32 true z-depth (NaN where the plane is behind the camera)."""
@@ -144,11 +140,7 @@ class MeshScene:
         tex = 128.0 + np.sin(np.nan_to_num(X) @ self.freqs.T + self.phases) @ self.amps
         tex = np.where(np.isnan(X[..., 0]), 0.0, tex)
         img = tex.reshape(h, ss, w, ss).mean(axis=(1, 3))
-        if vignette:
-            v, u = np.mgrid[0:h, 0:w]
-            r2 = ((u - K[0, 2]) / w) ** 2 + ((v - K[1, 2]) / h) ** 2
-            img = img * (1.0 - vignette * r2 / 0.5)
-        return np.clip(img * gain, 0, 255).astype(np.uint8)
+        return _expose(img, K, gain, vignette)
 
     def depth(self, K: np.ndarray, T_world_cam: np.ndarray, size: tuple[int, int]) -> np.ndarray:
         """(H, W) float32 true z-depth at pixel centres (NaN = no hit)."""
@@ -176,3 +168,13 @@ def bumpy_scene(*, seed: int, distance_mm: float = 30.0, bump_mm: float = 4.0,
     amps = 60.0 / np.sqrt(m) * (wl / wl.max()) ** 0.3 * rng.uniform(0.5, 1.0, m)
     return MeshScene(vertices=verts, triangles=tris, freqs=freqs,
                      phases=rng.uniform(0, 2 * np.pi, m), amps=amps)
+
+
+def _expose(img: np.ndarray, K: np.ndarray, gain: float, vignette: float) -> np.ndarray:
+    """A light moving with the scope: radial vignetting about the principal point, then gain."""
+    if vignette:
+        h, w = img.shape[:2]
+        v, u = np.mgrid[0:h, 0:w]
+        r2 = ((u - K[0, 2]) / w) ** 2 + ((v - K[1, 2]) / h) ** 2
+        img = img * (1.0 - vignette * r2 / 0.5)
+    return np.clip(img * gain, 0, 255).astype(np.uint8)

@@ -69,9 +69,9 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
     from colonmatch.scoring import score_to_dir
 
     case = find_case(case_dir, poses=settings.poses)
-    for m in settings.methods:
-        from colonmatch.registration.methods import get_method
+    from colonmatch.registration.methods import get_method
 
+    for m in settings.methods:       # unknown names fail before any work
         get_method(m)
     timings: dict[str, float] = {}
     with atomic_dir(out_dir, overwrite=overwrite) as tmp:
@@ -116,15 +116,14 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
         # 4. Report: the paper's Table 1 and Fig. 5-6, timings, how to open the viewer.
         echo("[4/4] report")
         t = time.perf_counter()
+        timings["report"] = 0.0          # the report's own table lists it; measured below
+        report = write_report(tmp, table=table, ctc=ctc, recon=recon, case=case, timings=timings,
+                              final_dir=Path(display_dir or out_dir),
+                              case_name=str(display_case or case.root))
         timings["report"] = time.perf_counter() - t
         resolved = {"case": str(Path(case_dir).resolve()), "inputs": {
             k: (str(v) if v is not None else None) for k, v in dataclasses.asdict(case).items()},
             "settings": json.loads(json.dumps(dataclasses.asdict(settings), default=str)),
             "timings_s": timings}
-        report = write_report(tmp, table=table, ctc=ctc, recon=recon, case=case, timings=timings,
-                              final_dir=Path(display_dir or out_dir),
-                              case_name=str(display_case or case.root))
-        timings["report"] = time.perf_counter() - t
-        resolved["timings_s"] = timings
         (tmp / "run.json").write_text(json.dumps(resolved, indent=2) + "\n")
     return RunResult(Path(out_dir), timings, summary, Path(out_dir) / report.name)

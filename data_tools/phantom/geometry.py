@@ -207,10 +207,8 @@ def _centerline(settings: PhantomSettings, rng: np.random.Generator) -> Centerli
             kappa = _curvature(pts, ds)
             if kappa.max() <= 1 / 55.0:
                 break
-            mid = pts.mean(0)
             line = np.linspace(pts[0], pts[-1], len(pts))
             pts = line + 0.8 * (pts - line)
-            del mid
             seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
             arc = np.concatenate([[0.0], np.cumsum(seg)])
             ext = L / arc[-1]

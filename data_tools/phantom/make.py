@@ -59,12 +59,12 @@ def make_phantom(out_dir: str | Path, *, seed: int = 0, preset: str = "paper", o
     mesh = make_mesh(colon)
     with atomic_dir(out_dir, overwrite=overwrite) as tmp:
         bar = tqdm(total=0, desc="phantom", unit="step", disable=not progress, leave=False)
-        _write_ct(tmp, colon, settings, bar)
+        ct_truth = _write_ct(tmp, colon, settings, bar)
         _write_stl(tmp / "phantom.stl", mesh)
         K = camera_intrinsics(settings)
         write_intrinsics(tmp / "intrinsics.json", K)
         visible = _write_video(tmp, colon, mesh, settings, K, bar)
-        _write_truth(tmp, colon, settings, K, visible)
+        _write_truth(tmp, colon, settings, K, visible, ct_truth)
         (tmp / "phantom.json").write_text(json.dumps(dataclasses.asdict(settings), indent=2) + "\n")
         bar.close()
     out_dir = Path(out_dir)
@@ -87,7 +87,7 @@ def _check(s: PhantomSettings) -> None:
         raise InputError("target_polyp", f"index {s.target_polyp} but {len(s.polyp_diameters_mm)} polyps")
 
 
-def _write_ct(tmp: Path, colon: Colon, settings: PhantomSettings, bar) -> None:
+def _write_ct(tmp: Path, colon: Colon, settings: PhantomSettings, bar):
     from colonmatch.io.ct import write_ct, write_dicom_series
     from data_tools.phantom.ct import make_ct
 
@@ -98,7 +98,7 @@ def _write_ct(tmp: Path, colon: Colon, settings: PhantomSettings, bar) -> None:
     write_ct(tmp / "ct.nii.gz", ct)
     if settings.write_dicom:
         write_dicom_series(tmp / "ct_dicom", ct, series_uid_seed=settings.seed)
-    _write_ct.truth = truth  # picked up by _write_truth
+    return truth
 
 
 def _write_stl(path: Path, mesh) -> None:
@@ -191,7 +191,8 @@ def _sees(renderer: Renderer, T_world_cam: np.ndarray, K: Intrinsics, point: np.
     return bool(t > 0.995 - 0.3 / np.linalg.norm(point - eye))
 
 
-def _write_truth(tmp: Path, colon: Colon, settings: PhantomSettings, K: Intrinsics, visible) -> None:
+def _write_truth(tmp: Path, colon: Colon, settings: PhantomSettings, K: Intrinsics, visible,
+                 ct) -> None:
     polyps = []
     for i, p in enumerate(colon.polyps):
         base, apex, n, _ = polyp_frame(colon, i)
@@ -205,8 +206,7 @@ def _write_truth(tmp: Path, colon: Colon, settings: PhantomSettings, K: Intrinsi
     for j, f in enumerate(colon.folds):
         folds.append({"id": j + 1, "s_mm": round(f.s_mm, 4), "theta_deg": round(float(np.degrees(f.theta_rad)) % 360, 4),
                       "height_mm": round(f.height_mm, 4),
-                      "center": colon.wall_point(f.s_mm + f.bend_mm * 0, f.theta_rad).round(4).tolist()})
-    ct = _write_ct.truth
+                      "center": colon.wall_point(f.s_mm, f.theta_rad).round(4).tolist()})
     cl = colon.centerline
     s1 = np.arange(0.0, colon.length_mm + 1e-9, 1.0)
     cl1 = np.stack([np.interp(s1, cl.s_mm, cl.points_mm[:, k]) for k in range(3)], -1)
