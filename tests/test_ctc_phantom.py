@@ -41,8 +41,13 @@ def test_paper_phantom_done_when(paper_case, tmp_path):
         (k,) = np.flatnonzero(ps.polyp_ids == p["id"])
         assert ps.labels[k] == "polyp"
         assert np.linalg.norm(ps.centers_mm[k] - np.asarray(p["base_center"])) < 2.0
-        # The patch holds the polyp's apex (the wall it grows from).
+        # The patch holds the polyp's apex (the wall it grows from) ...
         assert np.min(np.linalg.norm(ps.points(k) - np.asarray(p["apex"]), axis=1)) < 2.0
+        # ... and is centred on the polyp: its points' centroid lies on the polyp's axis (a
+        # patch grown from the wall point nearest the base centre, on the flank, was 3.3 mm off).
+        off = ps.points(k).mean(0) - np.asarray(p["base_center"])
+        n = np.asarray(p["normal"])
+        assert np.linalg.norm(off - (off @ n) * n) < 1.0
     true_wall = o3d.io.read_triangle_mesh(str(paper_case / "phantom.stl"))
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(true_wall))

@@ -142,14 +142,47 @@ def _polyp_anchors(mesh, annotations: Annotations | None):
     centres = np.array([p.center_mm for p in annotations.polyps], float)
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
-    anchors = scene.compute_closest_points(o3d.core.Tensor(centres.astype(np.float32)))["points"].numpy()
-    dist = np.linalg.norm(anchors - centres, axis=1)
+    closest = scene.compute_closest_points(o3d.core.Tensor(centres.astype(np.float32)))["points"].numpy()
+    dist = np.linalg.norm(closest - centres, axis=1)
     for p, d in zip(annotations.polyps, dist, strict=True):
         if d > p.diameter_mm + POLYP_OFF_WALL_MM:
             raise InputError(annotations.source, f"polyp {p.polyp_id} at {np.round(p.center_mm, 1).tolist()} mm "
                              f"is {d:.1f} mm from the colon wall: annotations must be in the CT's physical "
                              "frame (LPS mm), as a DICOM viewer shows it")
-    return ids, centres, anchors.astype(float), dist
+    V, N = np.asarray(mesh.vertices), np.asarray(mesh.vertex_normals)
+    anchors = np.array([_polyp_top(scene, V, N, c, p.diameter_mm, cl)
+                        for c, p, cl in zip(centres, annotations.polyps, closest, strict=True)])
+    return ids, centres, anchors, dist
+
+
+def _polyp_top(scene, vertices: np.ndarray, vertex_normals: np.ndarray, centre: np.ndarray,
+               diameter_mm: float, closest: np.ndarray) -> np.ndarray:
+    """The wall point straight above an annotated polyp, along the wall's normal there.
+
+    A report's point is often the centre of the polyp's base, inside the tissue. Its nearest
+    wall point then lies on the polyp's flank (a 15 mm sessile polyp 6 mm high: 4.7 mm away,
+    2.5 mm off its axis), and a patch grown from there is lopsided and spends that distance
+    of its radius getting out. The polyp's top, where the wall's normal through the
+    annotation leaves the surface, is what a colonoscopist centres in view. The normal is the
+    lumen-facing plane fit of the wall in a ring around the polyp (one to two diameters out).
+    """
+    import open3d as o3d
+
+    d = np.linalg.norm(vertices - centre, axis=1)
+    ring = (d > diameter_mm) & (d < 2.0 * diameter_mm)
+    if np.count_nonzero(ring) < 10:
+        return closest.astype(float)
+    P = vertices[ring] - vertices[ring].mean(0)
+    n = np.linalg.svd(P, full_matrices=False)[2][2]
+    if n @ vertex_normals[ring].sum(0) < 0:
+        n = -n
+    # Cast from below the base (the annotation may sit on the surface) along the normal.
+    start = centre - n * (float(np.linalg.norm(closest - centre)) + 1.0)
+    ray = o3d.core.Tensor(np.concatenate([start, n])[None].astype(np.float32))
+    t = float(scene.cast_rays(ray)["t_hit"].numpy()[0])
+    if not np.isfinite(t) or t > 2.0 * diameter_mm:
+        return closest.astype(float)
+    return start + t * n
 
 
 def _write(tmp: Path, mesh, patches: PatchSet, volume: CTVolume, lumen, surface, polyps, source: str,

@@ -123,6 +123,18 @@ def normalise_local(image: np.ndarray, window: int, eps: float) -> np.ndarray:
     return (img - mu) / np.sqrt(np.maximum(var, 0.0) + eps)
 
 
+# The ZNCC operand Î (zero mean, unit variance) as uint8: Î · ZNCC_SCALE + ZNCC_ZERO, which
+# clips beyond ±4 σ and rounds to 1/32 σ. The rounding adds a variance of 1/(12·32²) ≈ 8e-5
+# to a unit-variance signal: a ZNCC changes by about that, far below the margins used.
+ZNCC_SCALE = 32.0
+ZNCC_ZERO = 128
+
+
+def quantise_zncc(normalised: np.ndarray) -> np.ndarray:
+    q = np.rint(normalised * ZNCC_SCALE + ZNCC_ZERO)
+    return np.clip(q, 0, 255).astype(np.uint8)
+
+
 def local_std(image: np.ndarray, window: int) -> np.ndarray:
     img = image.astype(np.float32)
     mu = cv2.blur(img, (window, window), borderType=cv2.BORDER_REFLECT)
@@ -211,19 +223,25 @@ def sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray, T_view_re
         callback: ``callback(p, cost)`` with each plane's (H, W) aggregated cost.
     """
     h, w = ref.shape
+    # Views are warped as uint8 where they can be: OpenCV's fixed-point bilinear warp of
+    # 8-bit images runs about twice as fast as its float32 one, and the warps are most of
+    # the sweep's time. The sums (S, Q) stay float32.
     if cost == "zncc":
         eps = 4.0
-        prep = [normalise_local(v, window, eps) for v in views]
+        prep = [quantise_zncc(normalise_local(v, window, eps)) for v in views]
         ref_img = normalise_local(ref, window, eps)
+        zero = ZNCC_ZERO
     else:
-        prep = [np.asarray(v, np.float32) for v in views]
+        as_u8 = all(np.asarray(v).dtype == np.uint8 for v in views)
+        prep = [np.asarray(v, np.uint8 if as_u8 else np.float32) for v in views]
         ref_img = np.asarray(ref, np.float32)
+        zero = 0
     # H(d) = K R K⁻¹ + K t e_zᵀ K⁻¹ / d for every view at once.
     K_inv = np.linalg.inv(K)
     A = np.einsum("ij,vjk,kl->vil", K, T_view_ref[:, :3, :3], K_inv)
     B = np.einsum("ij,vj,l->vil", K, T_view_ref[:, :3, 3], K_inv[2])
     ones = np.ones((h, w), np.uint8)
-    warped = np.empty((h, w), np.float32)
+    warped = np.empty((h, w), prep[0].dtype if prep else np.float32)
     quad_mask = np.empty((h, w), np.uint8)
     S = np.empty((h, w), np.float32)
     Q = np.empty((h, w), np.float32)
@@ -250,7 +268,7 @@ def sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray, T_view_re
         quads16 = np.rint(quads * 16).astype(np.int32)
         for img, H, full, quad, q_ok in zip(prep, Hs, covers, quads16, quad_ok, strict=True):
             cv2.warpPerspective(img, H, (w, h), dst=warped, flags=_WARP_FLAGS,
-                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=zero)
             if full:
                 n_full += 1
                 cv2.accumulate(warped, S)
@@ -272,9 +290,12 @@ def sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray, T_view_re
         cv2.add(N, n_full, dst=N)
         np.copyto(Nf, N)
         if cost == "zncc":
-            # 1 − mean_i ZNCC(ref, view_i) ≈ 1 − box(Î_ref · Σ_i Î_i) / (N − 1).
-            cv2.multiply(S, ref_img, dst=S)
-            cv2.divide(S, np.maximum(Nf - 1.0, 1.0), dst=S)
+            # 1 − mean_i ZNCC(ref, view_i) ≈ 1 − box(Î_ref · Σ_i Î_i) / (N − 1), with
+            # Σ_i Î_i = (S − ZNCC_ZERO (N − 1)) / ZNCC_SCALE undoing the quantisation.
+            cv2.subtract(Nf, 1.0, dst=Nf)
+            cv2.scaleAdd(Nf, -float(ZNCC_ZERO), S, dst=S)
+            cv2.multiply(S, ref_img, dst=S, scale=1.0 / ZNCC_SCALE)
+            cv2.divide(S, cv2.max(Nf, 1.0), dst=S)
             cv2.boxFilter(S, -1, (window, window), dst=c_cur, normalize=True,
                           borderType=cv2.BORDER_REFLECT)
             cv2.subtract(1.0, c_cur, dst=c_cur)

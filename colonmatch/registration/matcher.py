@@ -30,6 +30,7 @@ class MatcherSettings:
     final_top: int = 10             # best patches refined again with every source point
     final_iterations: int = 10
     scale_invariant: bool = True    # cost in source units x s_ref (no reward for shrinking)
+    coverage_weight: float = 0.5    # share of the cost from patch points the view leaves bare
 
 
 def surface_icp(surface: Surface, source: np.ndarray, T0: np.ndarray, *,
@@ -51,10 +52,28 @@ def surface_icp(surface: Surface, source: np.ndarray, T0: np.ndarray, *,
 
 
 def surface_cost(surface: Surface, source: np.ndarray, T: np.ndarray, *,
-                 settings: MatcherSettings, s_ref: float) -> tuple[float, float]:
-    """(cost in mm, fitness): RMS of capped surface distances; fitness = share below cap."""
-    _, d = surface.closest(apply_T(T, source))
-    if settings.scale_invariant:
-        d = d * (s_ref / np.cbrt(np.linalg.det(T[:3, :3])))
-    cost = float(np.sqrt(np.mean(np.minimum(d, settings.cap_mm) ** 2)))
-    return cost, float(np.mean(d < settings.cap_mm))
+                 settings: MatcherSettings, s_ref: float,
+                 patch: np.ndarray | None = None) -> tuple[float, float]:
+    """(cost in mm, fitness): RMS of capped distances; fitness = share of the cloud below cap.
+
+    The cloud-to-surface distances say how well the view fits the colon *somewhere*; with
+    ``patch`` (K, 3, CTC mm) the cost also holds, with equal weight, the capped distances
+    from the patch's points to the aligned cloud: how much of *this* patch the view explains
+    (CPD's sigma measures the same, the patch being its data). Without it, the trimmed ICP of
+    a neighbouring patch slides onto the polyp and ties with the polyp's own patch (on the
+    paper phantom: 0.6098 vs 0.6106 mm, a patch 8 mm away ranked first).
+    """
+    from scipy.spatial import cKDTree
+
+    P = apply_T(T, source)
+    _, d = surface.closest(P)
+    unit = s_ref / np.cbrt(np.linalg.det(T[:3, :3])) if settings.scale_invariant else 1.0
+    d = d * unit
+    fitness = float(np.mean(d < settings.cap_mm))
+    sq = np.minimum(d, settings.cap_mm) ** 2
+    if patch is None or settings.coverage_weight == 0:
+        return float(np.sqrt(np.mean(sq))), fitness
+    d_back = cKDTree(P).query(patch)[0] * unit
+    sq_back = np.minimum(d_back, settings.cap_mm) ** 2
+    w = settings.coverage_weight
+    return float(np.sqrt((1 - w) * np.mean(sq) + w * np.mean(sq_back))), fitness

@@ -236,8 +236,8 @@ class MatcherMethod:
                                           replace=False)]
 
         def precost(i):   # the coarse CPD alignments as they stand, no ICP yet
-            c = [surface_cost(problem.surface, small, T0, settings=ms, s_ref=s_ref)
-                 for T0 in coarse[i].T]
+            c = [surface_cost(problem.surface, small, T0, settings=ms, s_ref=s_ref,
+                              patch=problem.target(i)) for T0 in coarse[i].T]
             order = np.argsort([x[0] for x in c])[: ms.icp_starts]
             return (c[order[0]][0], c[order[0]][1], coarse[i].T[order[0]]), order
         pre = parallel_map(_timed(precost), range(problem.n), settings=st, desc="matcher pre")
@@ -252,7 +252,8 @@ class MatcherMethod:
             for k in pre[i][0][1]:
                 T = surface_icp(problem.surface, small, coarse[i].T[k], settings=ms,
                                 iterations=ms.icp_iterations)
-                cost, fit = surface_cost(problem.surface, small, T, settings=ms, s_ref=s_ref)
+                cost, fit = surface_cost(problem.surface, small, T, settings=ms, s_ref=s_ref,
+                                         patch=problem.target(i))
                 if best is None or cost < best[0]:
                     best = (cost, fit, T)
             return best
@@ -264,7 +265,7 @@ class MatcherMethod:
             T = surface_icp(problem.surface, problem.source, res[i][0][2], settings=ms,
                             iterations=ms.final_iterations)
             return (*surface_cost(problem.surface, problem.source, T, settings=ms,
-                                  s_ref=s_ref), T)
+                                  s_ref=s_ref, patch=problem.target(i)), T)
         top = sorted(top)
         fin = dict(zip(top, parallel_map(_timed(final), top, settings=st, desc="matcher final"),
                        strict=True))
