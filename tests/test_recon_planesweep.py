@@ -9,6 +9,8 @@ import pytest
 from colonmatch.errors import InputError
 from colonmatch.recon.planesweep import (
     SweepSettings,
+    coverage_count,
+    derotate_view,
     inverse_depth_planes,
     plane_homography,
     plane_sweep,
@@ -18,6 +20,50 @@ from colonmatch.transforms import look_at
 
 W, H = 160, 96
 K = np.array([[100.0, 0, (W - 1) / 2], [0, 100.0, (H - 1) / 2], [0, 0, 1]])
+
+
+def test_affine_warp_of_the_derotated_view_is_the_plane_warp():
+    """The per-plane affine warp of the once-resampled view equals the homography's warp."""
+    T_view_ref = np.eye(4)
+    T_view_ref[:3, :3] = cv2.Rodrigues(np.array([0.03, -0.05, 0.02]))[0]
+    T_view_ref[:3, 3] = [1.5, -0.5, 0.8]
+    rng = np.random.default_rng(0)
+    img = cv2.GaussianBlur(rng.uniform(0, 255, (H, W)), (0, 0), 2.0).astype(np.float32)
+    q = 1.0 / inverse_depth_planes(18.0, 60.0, 8)
+    A = K @ T_view_ref[:3, :3] @ np.linalg.inv(K)
+    view = derotate_view(img, A, K @ T_view_ref[:3, 3], q, (W, H), 0.0)
+    assert view is not None
+    out = np.empty((H, W), np.float32)
+    for p, d in enumerate(1.0 / q):
+        Hm = plane_homography(K, K, T_view_ref, d)
+        expect = cv2.warpPerspective(img, Hm, (W, H), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+        view.warp(p, out)
+        inside = cv2.erode((expect > 0).astype(np.uint8), np.ones((5, 5))) > 0
+        assert inside.mean() > 0.5
+        # Two interpolations instead of one: within a few gray levels on a blurred texture.
+        assert np.median(np.abs(out - expect)[inside]) < 1.0
+        assert np.percentile(np.abs(out - expect)[inside], 99) < 5.0
+
+
+def test_coverage_count_matches_filled_polygons():
+    rng = np.random.default_rng(1)
+    quads = []
+    for _ in range(6):
+        c = np.array([W / 2, H / 2]) + rng.normal(size=2) * 20
+        r, a0 = rng.uniform(50, 120), rng.uniform(0, np.pi / 2)
+        ang = a0 + np.array([0, 0.5, 1, 1.5]) * np.pi + rng.uniform(-0.2, 0.2, 4)
+        q = c + r * np.c_[np.cos(ang), np.sin(ang)]      # convex: corners in angular order
+        quads.append(q if len(quads) % 2 else q[::-1])   # either winding
+    quads = np.array(quads)
+    # Brute force: a pixel centre is inside when it is on the inner side of all four edges.
+    y, x = np.mgrid[0:H, 0:W].astype(float)
+    expect = np.zeros((H, W), np.int32)
+    for q in quads:
+        e = np.roll(q, -1, 0) - q
+        cross = [e[k, 0] * (y - q[k, 1]) - e[k, 1] * (x - q[k, 0]) for k in range(4)]
+        expect += np.all(np.array(cross) >= 0, 0) | np.all(np.array(cross) <= 0, 0)
+    np.testing.assert_array_equal(coverage_count(quads, H, W), expect)
+    assert 0 < expect.mean() < len(quads)       # the quads do cross the image
 
 
 def test_homography_maps_plane_points():

@@ -153,6 +153,87 @@ def _view_quads(H_invs: np.ndarray, w: int, h: int) -> tuple[np.ndarray, np.ndar
     return np.nan_to_num(quads), ok
 
 
+def coverage_count(quads: np.ndarray, h: int, w: int) -> np.ndarray:
+    """(H, W) uint8: how many of the convex (V, 4, 2) quads hold each pixel centre.
+
+    Each quad's span on each row comes from its four edges' half-planes; the spans go into a
+    per-row difference array whose running sum is the count.
+    """
+    diff = np.zeros(h * (w + 1), np.int16)
+    if len(quads):
+        p = np.asarray(quads, float)
+        e = np.roll(p, -1, axis=1) - p                                   # (V, 4, 2)
+        area = np.sum(p[..., 0] * np.roll(p[..., 1], -1, 1) - np.roll(p[..., 0], -1, 1) * p[..., 1], 1)
+        sgn = np.where(area >= 0, 1.0, -1.0)[:, None, None]
+        y = np.arange(h, dtype=float)[None, None, :]
+        # Inside: sgn · (e_x (y − p_y) − e_y (x − p_x)) >= 0, i.e. a·x + b >= 0 per edge and row.
+        a = np.broadcast_to(-sgn * e[..., 1:2], (len(p), 4, h))
+        b = sgn * (e[..., 0:1] * (y - p[..., 1:2]) + e[..., 1:2] * p[..., 0:1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = -b / a
+        lo = np.max(np.where(a > 0, np.ceil(x - 1e-9), -np.inf), axis=1)      # (V, H)
+        hi = np.min(np.where(a < 0, np.floor(x + 1e-9), np.inf), axis=1)
+        empty = np.any((a == 0) & (b < 0), axis=1)
+        lo = np.clip(lo, 0, w).astype(np.int64)
+        hi = np.clip(hi, -1, w - 1).astype(np.int64)
+        ok = ~empty & (lo <= hi)
+        rows = np.broadcast_to(np.arange(h), lo.shape)[ok]
+        np.add.at(diff, rows * (w + 1) + lo[ok], 1)
+        np.add.at(diff, rows * (w + 1) + hi[ok] + 1, -1)
+    return np.cumsum(diff.reshape(h, w + 1)[:, :w], axis=1, dtype=np.int16).astype(np.uint8)
+
+
+class _DerotatedView:
+    """One view resampled once so that every plane's warp is affine, not projective.
+
+    With c = A⁻¹ K t (A = K R K⁻¹), a reference pixel x on the plane z = 1/q lands where the
+    view, resampled as Y(y) = view(A (y, 1)), holds y = (x + c_xy q) / (1 + c_z q): a scale
+    and a shift per plane. OpenCV's affine warp is 3-5x faster than its perspective one;
+    the resampling is done once per view, at ``up``× resolution with bicubic interpolation so
+    that the two interpolations blur no more than one.
+    """
+
+    def __init__(self, canvas: np.ndarray, c: np.ndarray, origin: np.ndarray, up: float,
+                 q: np.ndarray, size: tuple[int, int], zero: float):
+        s = 1.0 / (1.0 + c[2] * q)                                      # (P,)
+        self.M = np.zeros((len(q), 2, 3))
+        self.M[:, 0, 0] = self.M[:, 1, 1] = up * s
+        self.M[:, :, 2] = up * (s[:, None] * c[None, :2] * q[:, None] - origin[None])
+        self.canvas, self.size, self.zero = canvas, size, zero
+
+    def warp(self, p: int, dst: np.ndarray) -> None:
+        cv2.warpAffine(self.canvas, self.M[p], self.size, dst=dst, flags=_WARP_FLAGS,
+                       borderMode=cv2.BORDER_CONSTANT, borderValue=self.zero)
+
+
+# The resampled view may reach this far beyond the image (in image sizes) before the sweep
+# falls back to the projective warp for it.
+_MAX_CANVAS = 3.0
+
+
+def derotate_view(img: np.ndarray, A: np.ndarray, b: np.ndarray, q: np.ndarray,
+                  size: tuple[int, int], zero: float) -> _DerotatedView | None:
+    """The affine form of one view's plane warps (see :class:`_DerotatedView`), or None
+    where it does not apply (a plane through or behind the view's camera, a huge canvas)."""
+    w, h = size
+    c = np.linalg.solve(A, b)
+    if np.any(1.0 + c[2] * q <= 1e-3):
+        return None
+    corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], float)
+    qq = np.array([q.min(), q.max()])
+    y = (corners[None] + c[None, None, :2] * qq[:, None, None]) / (1.0 + c[2] * qq)[:, None, None]
+    lo, hi = np.floor(y.reshape(-1, 2).min(0)) - 2, np.ceil(y.reshape(-1, 2).max(0)) + 2
+    if np.any(hi - lo > _MAX_CANVAS * np.array([w, h])):
+        return None
+    up = 1.0
+    cw, ch = (int(v) for v in up * (hi - lo) + 1)
+    # canvas pixel k ↔ y = k / up + lo ↔ view pixel A (y, 1)
+    H = A @ np.array([[1 / up, 0, lo[0]], [0, 1 / up, lo[1]], [0, 0, 1]])
+    canvas = cv2.warpPerspective(img, H, (cw, ch), flags=cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP,
+                                 borderMode=cv2.BORDER_CONSTANT, borderValue=zero)
+    return _DerotatedView(canvas, c, lo, up, q, size, zero)
+
+
 def _covers(Hs: np.ndarray, w: int, h: int) -> np.ndarray:
     """(V,) True where every reference pixel lands inside the view (Hs: (V, 3, 3))."""
     corners = np.array([[0, 0, 1], [w - 1, 0, 1], [0, h - 1, 1], [w - 1, h - 1, 1]], float)
@@ -240,6 +321,8 @@ def sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray, T_view_re
     K_inv = np.linalg.inv(K)
     A = np.einsum("ij,vjk,kl->vil", K, T_view_ref[:, :3, :3], K_inv)
     B = np.einsum("ij,vj,l->vil", K, T_view_ref[:, :3, 3], K_inv[2])
+    derot = [derotate_view(img, A_v, K @ T[:3, 3], 1.0 / depths, (w, h), zero)
+             for img, A_v, T in zip(prep, A, T_view_ref, strict=True)]
     ones = np.ones((h, w), np.uint8)
     warped = np.empty((h, w), prep[0].dtype if prep else np.float32)
     quad_mask = np.empty((h, w), np.uint8)
@@ -261,39 +344,49 @@ def sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray, T_view_re
             # The reference is view 0 of eq. 1: it starts the sums.
             np.copyto(S, ref_img)
             np.copyto(Q, ref_sq)
-        N.fill(0)
-        n_full = 1
+        # ZNCC sums every view over the whole image: outside its footprint a view reads the
+        # quantised zero, which adds nothing, and a sample on the footprint's rim, blended
+        # with it, only weakens that view's correlation there. The count of views that see
+        # each pixel comes from the footprints' outlines (far cheaper than a mask per view).
+        # The variance cannot take that: an uncounted rim sample makes it negative, a false
+        # best plane; it sums each partial view under its exact footprint mask.
+        masked = cost != "zncc"
         covers = _covers(Hs, w, h)
         quads, quad_ok = _view_quads(H_invs, w, h)
         quads16 = np.rint(quads * 16).astype(np.int32)
-        for img, H, full, quad, q_ok in zip(prep, Hs, covers, quads16, quad_ok, strict=True):
-            cv2.warpPerspective(img, H, (w, h), dst=warped, flags=_WARP_FLAGS,
-                                borderMode=cv2.BORDER_CONSTANT, borderValue=zero)
-            if full:
-                n_full += 1
-                cv2.accumulate(warped, S)
-                if cost != "zncc":
-                    cv2.accumulateSquare(warped, Q)
-                continue
-            # Partly outside the view: only pixels whose bilinear footprint lies inside count.
-            if not q_ok:
-                cv2.warpPerspective(ones, H, (w, h), dst=quad_mask, flags=cv2.INTER_NEAREST
-                                    | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,
-                                    borderValue=0)
+        if masked:
+            N.fill(0)
+        else:
+            np.copyto(N, coverage_count(quads[~covers & quad_ok], h, w))
+        n_full = 1 + int(np.count_nonzero(covers))
+        for v, (img, H) in enumerate(zip(prep, Hs, strict=True)):
+            if derot[v] is not None:
+                derot[v].warp(p, warped)
             else:
-                quad_mask.fill(0)
-                cv2.fillConvexPoly(quad_mask, quad, 1, lineType=cv2.LINE_8, shift=4)
-            cv2.accumulate(warped, S, mask=quad_mask)
-            if cost != "zncc":
-                cv2.accumulateSquare(warped, Q, mask=quad_mask)
-            cv2.add(N, quad_mask, dst=N)
+                cv2.warpPerspective(img, H, (w, h), dst=warped, flags=_WARP_FLAGS,
+                                    borderMode=cv2.BORDER_CONSTANT, borderValue=zero)
+            mask = None
+            if not covers[v] and (masked or not quad_ok[v]):
+                if not quad_ok[v]:   # the footprint wraps behind the reference camera
+                    cv2.warpPerspective(ones, H, (w, h), dst=quad_mask, flags=cv2.INTER_NEAREST
+                                        | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,
+                                        borderValue=0)
+                else:
+                    quad_mask.fill(0)
+                    cv2.fillConvexPoly(quad_mask, quads16[v], 1, lineType=cv2.LINE_8, shift=4)
+                cv2.add(N, quad_mask, dst=N)
+                mask = quad_mask if masked else None
+            cv2.accumulate(warped, S, mask=mask)
+            if masked:
+                cv2.accumulateSquare(warped, Q, mask=mask)
         cv2.add(N, n_full, dst=N)
         np.copyto(Nf, N)
         if cost == "zncc":
             # 1 − mean_i ZNCC(ref, view_i) ≈ 1 − box(Î_ref · Σ_i Î_i) / (N − 1), with
-            # Σ_i Î_i = (S − ZNCC_ZERO (N − 1)) / ZNCC_SCALE undoing the quantisation.
+            # Σ_i Î_i = (S − ZNCC_ZERO · V) / ZNCC_SCALE undoing the quantisation (all V
+            # views were summed, each reading ZNCC_ZERO where it does not see the pixel).
+            cv2.subtract(S, float(ZNCC_ZERO * len(prep)), dst=S)
             cv2.subtract(Nf, 1.0, dst=Nf)
-            cv2.scaleAdd(Nf, -float(ZNCC_ZERO), S, dst=S)
             cv2.multiply(S, ref_img, dst=S, scale=1.0 / ZNCC_SCALE)
             cv2.divide(S, cv2.max(Nf, 1.0), dst=S)
             cv2.boxFilter(S, -1, (window, window), dst=c_cur, normalize=True,
