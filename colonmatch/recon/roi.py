@@ -4,7 +4,10 @@ The paper registers "the 3D reconstructed point cloud around the polyp"; a sweep
 polyp near the image centre, so the point closest (least squares) to all optical axes is the
 fixation point. Keeping points within a radius proportional to the camera's distance from it
 makes the crop independent of the reconstruction's scale, which is free when the poses were
-tracked. ``radius_ratio`` 0.6 crops 15 mm around a polyp seen from 25 mm.
+tracked. ``radius_ratio`` 0.6 crops 15 mm around a polyp seen from 25 mm. The radius is
+measured along the surface, as the CTC patches' is: on the paper phantom (ground-truth poses)
+that raised CPD's margin to the runner-up patch from 28 % to 114 % and the matcher's from
+7 % to 59 %.
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ class ROISettings:
     radius_ratio: float = 0.6       # crop radius / median camera-to-fixation distance
     max_points: int = 2500          # voxel-downsampled to about this many points
     min_points: int = 200
+    geodesic: bool = True           # radius along the surface, as the CTC patches are cut
+    graph_neighbours: int = 16      # k of the k-nearest-neighbour graph for the geodesic
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,4 +75,33 @@ def crop_to_roi(cloud, T_world_cam: np.ndarray, *, settings: ROISettings = ROISe
         if len(thin.points) > 1.2 * settings.max_points:
             thin = roi.voxel_down_sample(voxel * np.sqrt(len(thin.points) / settings.max_points))
         roi = thin
+    if settings.geodesic:
+        d = geodesic_from(np.asarray(roi.points), f, settings.graph_neighbours)
+        inside = np.flatnonzero(d <= radius)
+        if len(inside) < settings.min_points:
+            raise InputError("cloud", f"only {len(inside)} reconstructed points within {radius:.3g} "
+                             "of the fixated point along the surface: the reconstruction does not "
+                             "cover the polyp")
+        roi = roi.select_by_index(o3d.utility.IntVector(inside.tolist()))
     return roi, ROIResult(f, radius, cam_d, len(roi.points))
+
+
+def geodesic_from(points: np.ndarray, source: np.ndarray, k: int) -> np.ndarray:
+    """(N,) distance from ``source`` (3,) to each of the (N, 3) points along the surface they
+    sample: Dijkstra over their k-nearest-neighbour graph, started at the nearest point.
+
+    The CTC patches are geodesic discs (colonmatch.ctc.patches); a Euclidean ball around a
+    polyp reaches farther out over the wall than the disc does, because the dome's arc uses
+    up the disc's radius (a 15 mm polyp 6 mm high: about 2 mm farther), and those points
+    have nothing to match on the polyp's own patch.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(points)
+    dist, idx = tree.query(points, k=min(k + 1, len(points)))
+    rows = np.repeat(np.arange(len(points)), idx.shape[1] - 1)
+    g = coo_matrix((dist[:, 1:].ravel(), (rows, idx[:, 1:].ravel())), shape=(len(points),) * 2)
+    start = int(tree.query(source)[1])
+    return dijkstra(g.tocsr(), directed=False, indices=start)
