@@ -53,6 +53,7 @@ class SweepSettings:
         min_texture: reject pixels whose local standard deviation (gray levels, in the
             window) is below this (textureless).
         min_view_fraction: reject pixels seen by fewer than this fraction of the views.
+        threads: planes swept in parallel runs (see :func:`sweep`).
     """
 
     n_views: int = 32
@@ -64,6 +65,7 @@ class SweepSettings:
     min_margin: float = 0.02
     min_texture: float = 2.0
     min_view_fraction: float = 0.5
+    threads: int = 2
 
     def __post_init__(self) -> None:
         if self.cost not in COSTS:
@@ -285,6 +287,16 @@ class _MinTracker:
         np.putmask(self.cr, better, right)
         np.putmask(self.n, better, n)
 
+    def merge(self, other: _MinTracker) -> None:
+        """Take in the minima another tracker found over other planes (later ones: ties
+        keep this tracker's, as one tracker offered the planes in order would)."""
+        better = other.m1 < self.m1
+        second = np.minimum(np.where(better, self.m1, other.m1), np.minimum(self.m2, other.m2))
+        for mine, theirs in ((self.m1, other.m1), (self.k, other.k), (self.cl, other.cl),
+                             (self.cr, other.cr), (self.n, other.n)):
+            np.putmask(mine, better, theirs)
+        self.m2 = second.astype(np.float32)
+
     def result(self) -> SweepMinima:
         return SweepMinima(k=self.k, c_best=self.m1, c_left=self.cl, c_right=self.cr,
                            c_second=self.m2, n_views=self.n)
@@ -292,7 +304,7 @@ class _MinTracker:
 
 def sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray, T_view_ref: np.ndarray,
           depths: np.ndarray, *, cost: CostName = "variance", window: int = 7,
-          callback=None) -> SweepMinima:
+          callback=None, threads: int = 2) -> SweepMinima:
     """Sweep the planes and keep, per pixel, what the depth selection needs.
 
     Args:
@@ -301,56 +313,129 @@ def sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray, T_view_re
         K: (3, 3) intrinsics shared by all images.
         T_view_ref: (V, 4, 4) reference-camera to view-camera transforms.
         depths: (P,) plane depths.
-        callback: ``callback(p, cost)`` with each plane's (H, W) aggregated cost.
+        callback: ``callback(p, cost)`` with each plane's (H, W) aggregated cost, in plane
+            order (the sweep then runs on one thread).
+        threads: the planes are split into this many runs of neighbouring planes, swept on
+            as many threads with OpenCV's own threading off, and their minima merged. One
+            thread per core beats OpenCV's per-call threading, which leaves the numpy steps
+            between its calls on one core (2 cores: 1.3x).
     """
-    h, w = ref.shape
-    # Views are warped as uint8 where they can be: OpenCV's fixed-point bilinear warp of
-    # 8-bit images runs about twice as fast as its float32 one, and the warps are most of
-    # the sweep's time. The sums (S, Q) stay float32.
-    if cost == "zncc":
-        eps = 4.0
-        prep = [quantise_zncc(normalise_local(v, window, eps)) for v in views]
-        ref_img = normalise_local(ref, window, eps)
-        zero = ZNCC_ZERO
-    else:
-        as_u8 = all(np.asarray(v).dtype == np.uint8 for v in views)
-        prep = [np.asarray(v, np.uint8 if as_u8 else np.float32) for v in views]
-        ref_img = np.asarray(ref, np.float32)
-        zero = 0
-    # H(d) = K R K⁻¹ + K t e_zᵀ K⁻¹ / d for every view at once.
-    K_inv = np.linalg.inv(K)
-    A = np.einsum("ij,vjk,kl->vil", K, T_view_ref[:, :3, :3], K_inv)
-    B = np.einsum("ij,vj,l->vil", K, T_view_ref[:, :3, 3], K_inv[2])
-    derot = [derotate_view(img, A_v, K @ T[:3, 3], 1.0 / depths, (w, h), zero)
-             for img, A_v, T in zip(prep, A, T_view_ref, strict=True)]
-    ones = np.ones((h, w), np.uint8)
-    warped = np.empty((h, w), prep[0].dtype if prep else np.float32)
-    quad_mask = np.empty((h, w), np.uint8)
-    S = np.empty((h, w), np.float32)
-    Q = np.empty((h, w), np.float32)
-    N = np.empty((h, w), np.uint8)
-    Nf = np.empty((h, w), np.float32)
-    ref_sq = ref_img * ref_img
-    # Rolling cost planes (p − 2, p − 1, p) and view counts for the minima.
-    c_pp, c_p, c_cur = (np.empty((h, w), np.float32) for _ in range(3))
-    n_pp, n_p = np.empty((h, w), np.uint8), np.empty((h, w), np.uint8)
+    plane_cost = _PlaneCost(ref, views, K, T_view_ref, depths, cost=cost, window=window)
+    n = len(depths)
+    runs = 1 if callback is not None or n < 8 else max(1, min(int(threads), n // 4))
+    if runs == 1:
+        return _sweep_run(plane_cost, 0, n, callback).result()
+    from concurrent.futures import ThreadPoolExecutor
+
+    edges = np.linspace(0, n, runs + 1).round().astype(int)
+    previous = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        with ThreadPoolExecutor(runs) as pool:
+            trackers = list(pool.map(lambda r: _sweep_run(plane_cost.copy(), int(edges[r]),
+                                                          int(edges[r + 1]), None), range(runs)))
+    finally:
+        cv2.setNumThreads(previous)
+    merged = trackers[0]
+    for t in trackers[1:]:
+        merged.merge(t)
+    return merged.result()
+
+
+def _sweep_run(plane_cost: _PlaneCost, start: int, stop: int, callback) -> _MinTracker:
+    """Local minima among planes start..stop-1 (their neighbours' costs are computed too)."""
+    n = len(plane_cost.depths)
+    h, w = plane_cost.shape
     tracker = _MinTracker((h, w))
-    for p, d in enumerate(depths):
-        Hs = A + B / d
-        H_invs = np.linalg.inv(Hs)
+    first, last = max(start - 1, 0), min(stop, n - 1)
+    # Rolling cost planes (k − 1, k, k + 1) and view counts.
+    c_prev, c_mid, c_next = (np.empty((h, w), np.float32) for _ in range(3))
+    n_prev, n_mid, n_next = (np.empty((h, w), np.uint8) for _ in range(3))
+    plane_cost(first, c_mid, n_mid)
+    if callback is not None:
+        callback(first, c_mid)
+    for k in range(first, last + 1):
+        if k + 1 <= last:
+            plane_cost(k + 1, c_next, n_next)
+            if callback is not None:
+                callback(k + 1, c_next)
+        if start <= k < stop:
+            # Plane k is a local minimum where it is below both neighbours (the ends of the
+            # range have one).
+            left = c_prev if k > 0 else c_mid
+            right = c_next if k < n - 1 else c_mid
+            if k == 0:
+                is_min = c_mid <= right
+            elif k == n - 1:
+                is_min = c_mid < left
+            else:
+                is_min = (c_mid < left) & (c_mid <= right)
+            tracker.offer(k, left, c_mid, right, n_mid, is_min)
+        c_prev, c_mid, c_next = c_mid, c_next, c_prev
+        n_prev, n_mid, n_next = n_mid, n_next, n_prev
+    return tracker
+
+
+class _PlaneCost:
+    """The aggregated cost of one plane, ``(p, cost_out, count_out)``; its buffers are its
+    own, so that each thread works on a :meth:`copy`."""
+
+    def __init__(self, ref, views, K, T_view_ref, depths, *, cost: CostName, window: int):
+        h, w = ref.shape
+        self.shape, self.depths, self.cost, self.window = (h, w), np.asarray(depths), cost, window
+        # Views are warped as uint8 where they can be: OpenCV's fixed-point bilinear warp of
+        # 8-bit images runs about twice as fast as its float32 one, and the warps are most
+        # of the sweep's time. The sums (S, Q) stay float32.
         if cost == "zncc":
+            eps = 4.0
+            self.prep = [quantise_zncc(normalise_local(v, window, eps)) for v in views]
+            self.ref_img = normalise_local(ref, window, eps)
+            self.zero = ZNCC_ZERO
+        else:
+            as_u8 = all(np.asarray(v).dtype == np.uint8 for v in views)
+            self.prep = [np.asarray(v, np.uint8 if as_u8 else np.float32) for v in views]
+            self.ref_img = np.asarray(ref, np.float32)
+            self.zero = 0
+        self.ref_sq = self.ref_img * self.ref_img
+        # H(d) = K R K⁻¹ + K t e_zᵀ K⁻¹ / d for every view at once.
+        K_inv = np.linalg.inv(K)
+        self.A = np.einsum("ij,vjk,kl->vil", K, T_view_ref[:, :3, :3], K_inv)
+        self.B = np.einsum("ij,vj,l->vil", K, T_view_ref[:, :3, 3], K_inv[2])
+        self.derot = [derotate_view(img, A_v, K @ T[:3, 3], 1.0 / self.depths, (w, h), self.zero)
+                      for img, A_v, T in zip(self.prep, self.A, T_view_ref, strict=True)]
+        self._buffers()
+
+    def _buffers(self) -> None:
+        h, w = self.shape
+        self.ones = np.ones((h, w), np.uint8)
+        self.warped = np.empty((h, w), self.prep[0].dtype if self.prep else np.float32)
+        self.quad_mask = np.empty((h, w), np.uint8)
+        self.S, self.Q, self.Nf = (np.empty((h, w), np.float32) for _ in range(3))
+
+    def copy(self) -> _PlaneCost:
+        other = object.__new__(_PlaneCost)
+        other.__dict__.update(self.__dict__)
+        other._buffers()
+        return other
+
+    def __call__(self, p: int, c_out: np.ndarray, N: np.ndarray) -> None:
+        h, w = self.shape
+        S, Q, Nf, warped, quad_mask = self.S, self.Q, self.Nf, self.warped, self.quad_mask
+        Hs = self.A + self.B / self.depths[p]
+        H_invs = np.linalg.inv(Hs)
+        if self.cost == "zncc":
             S.fill(0.0)
         else:
             # The reference is view 0 of eq. 1: it starts the sums.
-            np.copyto(S, ref_img)
-            np.copyto(Q, ref_sq)
+            np.copyto(S, self.ref_img)
+            np.copyto(Q, self.ref_sq)
         # ZNCC sums every view over the whole image: outside its footprint a view reads the
         # quantised zero, which adds nothing, and a sample on the footprint's rim, blended
         # with it, only weakens that view's correlation there. The count of views that see
         # each pixel comes from the footprints' outlines (far cheaper than a mask per view).
         # The variance cannot take that: an uncounted rim sample makes it negative, a false
         # best plane; it sums each partial view under its exact footprint mask.
-        masked = cost != "zncc"
+        masked = self.cost != "zncc"
         covers = _covers(Hs, w, h)
         quads, quad_ok = _view_quads(H_invs, w, h)
         quads16 = np.rint(quads * 16).astype(np.int32)
@@ -359,18 +444,18 @@ def sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray, T_view_re
         else:
             np.copyto(N, coverage_count(quads[~covers & quad_ok], h, w))
         n_full = 1 + int(np.count_nonzero(covers))
-        for v, (img, H) in enumerate(zip(prep, Hs, strict=True)):
-            if derot[v] is not None:
-                derot[v].warp(p, warped)
+        for v, (img, H) in enumerate(zip(self.prep, Hs, strict=True)):
+            if self.derot[v] is not None:
+                self.derot[v].warp(p, warped)
             else:
                 cv2.warpPerspective(img, H, (w, h), dst=warped, flags=_WARP_FLAGS,
-                                    borderMode=cv2.BORDER_CONSTANT, borderValue=zero)
+                                    borderMode=cv2.BORDER_CONSTANT, borderValue=self.zero)
             mask = None
             if not covers[v] and (masked or not quad_ok[v]):
                 if not quad_ok[v]:   # the footprint wraps behind the reference camera
-                    cv2.warpPerspective(ones, H, (w, h), dst=quad_mask, flags=cv2.INTER_NEAREST
-                                        | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,
-                                        borderValue=0)
+                    cv2.warpPerspective(self.ones, H, (w, h), dst=quad_mask,
+                                        flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                                        borderMode=cv2.BORDER_CONSTANT, borderValue=0)
                 else:
                     quad_mask.fill(0)
                     cv2.fillConvexPoly(quad_mask, quads16[v], 1, lineType=cv2.LINE_8, shift=4)
@@ -381,38 +466,24 @@ def sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray, T_view_re
                 cv2.accumulateSquare(warped, Q, mask=mask)
         cv2.add(N, n_full, dst=N)
         np.copyto(Nf, N)
-        if cost == "zncc":
+        win = (self.window, self.window)
+        if self.cost == "zncc":
             # 1 − mean_i ZNCC(ref, view_i) ≈ 1 − box(Î_ref · Σ_i Î_i) / (N − 1), with
             # Σ_i Î_i = (S − ZNCC_ZERO · V) / ZNCC_SCALE undoing the quantisation (all V
             # views were summed, each reading ZNCC_ZERO where it does not see the pixel).
-            cv2.subtract(S, float(ZNCC_ZERO * len(prep)), dst=S)
+            cv2.subtract(S, float(ZNCC_ZERO * len(self.prep)), dst=S)
             cv2.subtract(Nf, 1.0, dst=Nf)
-            cv2.multiply(S, ref_img, dst=S, scale=1.0 / ZNCC_SCALE)
+            cv2.multiply(S, self.ref_img, dst=S, scale=1.0 / ZNCC_SCALE)
             cv2.divide(S, cv2.max(Nf, 1.0), dst=S)
-            cv2.boxFilter(S, -1, (window, window), dst=c_cur, normalize=True,
-                          borderType=cv2.BORDER_REFLECT)
-            cv2.subtract(1.0, c_cur, dst=c_cur)
+            cv2.boxFilter(S, -1, win, dst=c_out, normalize=True, borderType=cv2.BORDER_REFLECT)
+            cv2.subtract(1.0, c_out, dst=c_out)
         else:
             # eq. 1–2: ζ = (1/N) Σ I_i² − sᵀs, s = (1/N) Σ I_i.
             cv2.divide(S, Nf, dst=S)
             cv2.divide(Q, Nf, dst=Q)
             cv2.multiply(S, S, dst=S)
             cv2.subtract(Q, S, dst=Q)
-            cv2.boxFilter(Q, -1, (window, window), dst=c_cur, normalize=True,
-                          borderType=cv2.BORDER_REFLECT)
-        if callback is not None:
-            callback(p, c_cur)
-        # Plane p − 1 is a local minimum where it is below both neighbours.
-        if p == 1:
-            tracker.offer(0, c_p, c_p, c_cur, n_p, c_p <= c_cur)
-        elif p >= 2:
-            tracker.offer(p - 1, c_pp, c_p, c_cur, n_p, (c_p < c_pp) & (c_p <= c_cur))
-        c_pp, c_p, c_cur = c_p, c_cur, c_pp
-        n_pp, n_p = n_p, n_pp
-        np.copyto(n_p, N)
-    last = len(depths) - 1
-    tracker.offer(last, c_pp, c_p, c_p, n_p, c_p < c_pp)
-    return tracker.result()
+            cv2.boxFilter(Q, -1, win, dst=c_out, normalize=True, borderType=cv2.BORDER_REFLECT)
 
 
 def select_depth(m: SweepMinima, depths: np.ndarray) -> tuple[np.ndarray, np.ndarray,
@@ -460,7 +531,7 @@ def plane_sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray,
     T_view_ref = np.asarray(T_view_ref, dtype=np.float64).reshape(-1, 4, 4)
     depths = inverse_depth_planes(rng[0], rng[1], settings.n_planes)
     minima = sweep(ref, views, K, T_view_ref, depths, cost=settings.cost,
-                   window=settings.window, callback=callback)
+                   window=settings.window, callback=callback, threads=settings.threads)
     depth, ratio, interior = select_depth(minima, depths)
     if settings.cost == "zncc":
         margin = np.where(np.isfinite(minima.c_second), minima.c_second - minima.c_best, 2.0)
