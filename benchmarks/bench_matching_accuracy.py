@@ -3,8 +3,8 @@
 Random phantoms (``data_tools.phantom.make_phantom(preset="random")``, polyps 5-20 mm),
 their CTC patches (``colonmatch.ctc.extract_ctc``, 370 patches), and for each polyp
 OC-like clouds cut from the true wall (phantom.stl): the wall seen from a camera 15-35 mm
-from the polyp, within the patch radius, 0.25 mm noise, 3 % outliers, a random similarity
-with scale 0.6-1.8. Reports top-1 / top-5 among all patches, top-1 among the reported
+from the polyp, within the patch radius of the polyp's top along the wall (as the run crops a
+reconstruction), 0.25 mm noise, 3 % outliers, a random similarity with scale 0.6-1.8. Reports top-1 / top-5 among all patches, top-1 among the reported
 polyps, and the time per cloud, per method.
 
     python benchmarks/bench_matching_accuracy.py --clouds 20 --methods matcher,cpd
@@ -74,7 +74,7 @@ def main() -> None:
     ap.add_argument("--clouds", type=int, default=20)
     ap.add_argument("--views-per-polyp", type=int, default=2)
     ap.add_argument("--methods", default="matcher,cpd")
-    ap.add_argument("--radius", type=float, default=20.0, help="patch radius, mm")
+    ap.add_argument("--radius", type=float, default=17.0, help="patch radius, mm (CTC default)")
     ap.add_argument("--points", type=int, default=2000)
     ap.add_argument("--synthetic", action="store_true", help="synthetic tubes, not phantoms")
     ap.add_argument("--work", type=Path, default=None, help="folder for phantoms (cached)")
@@ -108,7 +108,8 @@ def main() -> None:
                 if len(records) >= args.clouds:
                     break
                 view = cut_oc_view(wall, center, normal, seed=1000 * j + v + 7,
-                                   radius_mm=patches.radius_mm, n_points=args.points)
+                                   radius_mm=patches.radius_mm, n_points=args.points,
+                                   geodesic=not args.synthetic)
                 table = score(view.points, patches, methods=methods, surface=colon,
                               normals=view.normals, settings=settings)
                 rec = dict(case=name, patch=pidx, diameter_mm=diam, view=v,

@@ -149,13 +149,18 @@ def random_similarity(rng: np.random.Generator, scale_range=(0.6, 1.8)) -> np.nd
 def cut_oc_view(mesh, center: np.ndarray, normal: np.ndarray, *, seed: int,
                 radius_mm: float = 15.0, n_points: int = 2000, noise_mm: float = 0.25,
                 outliers: float = 0.03, scale_range=(0.6, 1.8), polyp: int = -1,
-                distance_mm=(15.0, 35.0), max_tilt_deg: float = 50.0) -> OCView:
-    """The wall seen from a camera 15-35 mm from ``center``, within ``radius_mm`` of it.
+                distance_mm=(15.0, 35.0), max_tilt_deg: float = 50.0,
+                geodesic: bool = False) -> OCView:
+    """The wall seen from a camera 15-35 mm from ``center``, within ``radius_mm`` of it; with
+    ``geodesic``, within ``radius_mm`` of the polyp's top along the wall, as the run crops a
+    reconstruction and the CTC stage cuts its patches (the synthetic colon's patches here
+    are Euclidean balls: keep the default with them).
 
     Rays are cast from the camera (Open3D RaycastingScene), so folds occlude what they hide.
     """
     import open3d as o3d
 
+    from colonmatch.recon.roi import geodesic_from
     from colonmatch.registration.init import axis_rotation
     from colonmatch.transforms import apply_T, look_at
 
@@ -180,7 +185,19 @@ def cut_oc_view(mesh, center: np.ndarray, normal: np.ndarray, *, seed: int,
     P = eye + dirs[ok] * t_hit[ok, None]
     Nrm = ans["primitive_normals"].numpy()[ok]
     Nrm *= -np.sign((Nrm * dirs[ok]).sum(1))[:, None]       # towards the camera
-    keep = ((P - center) ** 2).sum(1) < radius_mm**2
+    if geodesic:
+        # What the run keeps of a reconstruction (colonmatch.recon.roi): a geodesic disc
+        # around the polyp's top, the wall point on the normal through ``center``.
+        ray = np.concatenate([center - normal, normal])[None].astype(np.float32)
+        t_top = float(scene.cast_rays(o3d.core.Tensor(ray))["t_hit"].numpy()[0])
+        top = center - normal + (t_top if np.isfinite(t_top) else 1.0) * normal
+        near = ((P - top) ** 2).sum(1) < radius_mm**2
+        P, Nrm = P[near], Nrm[near]
+        idx = rng.choice(len(P), size=min(3 * n_points, len(P)), replace=False)
+        P, Nrm = P[idx], Nrm[idx]
+        keep = geodesic_from(P, top, 16) <= radius_mm
+    else:
+        keep = ((P - center) ** 2).sum(1) < radius_mm**2
     P, Nrm = P[keep], Nrm[keep]
     idx = rng.choice(len(P), size=min(n_points, len(P)), replace=False)
     P, Nrm = P[idx], Nrm[idx]
