@@ -48,3 +48,14 @@ def test_crop_keeps_a_geodesic_disc_around_the_fixated_point():
     # The Euclidean ball of the same radius holds more: it reaches farther round the bend.
     flat, _ = crop_to_roi(cloud, T, radius=12.0, settings=ROISettings(max_points=10**6, geodesic=False))
     assert len(flat.points) > 1.05 * len(Q)
+
+
+def test_points_across_an_occlusion_edge_are_measured_straight():
+    rng = np.random.default_rng(0)
+    wall = np.c_[rng.uniform(-20, 20, (4000, 2)), np.zeros(4000)]
+    head = np.c_[rng.uniform(-3, 3, (300, 2)), np.full(300, 8.0)]   # a stalked polyp's head
+    P = np.vstack([head, wall])
+    d = geodesic_from(P, np.array([0.0, 0.0, 8.0]), k=8)
+    assert np.all(np.isfinite(d))
+    straight = np.linalg.norm(P[300:] - P[np.argmin(np.linalg.norm(P - [0, 0, 8.0], axis=1))], axis=1)
+    np.testing.assert_allclose(d[300:], straight)

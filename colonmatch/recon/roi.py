@@ -104,4 +104,8 @@ def geodesic_from(points: np.ndarray, source: np.ndarray, k: int) -> np.ndarray:
     rows = np.repeat(np.arange(len(points)), idx.shape[1] - 1)
     g = coo_matrix((dist[:, 1:].ravel(), (rows, idx[:, 1:].ravel())), shape=(len(points),) * 2)
     start = int(tree.query(source)[1])
-    return dijkstra(g.tocsr(), directed=False, indices=start)
+    d = dijkstra(g.tocsr(), directed=False, indices=start)
+    # Points the graph cannot reach lie across an occlusion edge (the wall behind a
+    # pedunculated polyp's head, seen past its rim): the path between is hidden, so they are
+    # measured straight. Without this, a side view of a stalked polyp cropped to its head.
+    return np.where(np.isfinite(d), d, np.linalg.norm(points - points[start], axis=1))
