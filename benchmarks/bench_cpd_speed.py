@@ -40,8 +40,8 @@ def load_case(args):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--work", type=Path, default=Path("/tmp/colonmatch_bench"))
-    ap.add_argument("--radius", type=float, default=20.0)
+    ap.add_argument("--work", type=Path, default=Path("bench_acc/work"))
+    ap.add_argument("--radius", type=float, default=17.0)
     ap.add_argument("--points", type=int, default=2000)
     ap.add_argument("--subset", type=int, default=6, help="patches for the pycpd comparison")
     ap.add_argument("--synthetic", action="store_true")
@@ -58,7 +58,7 @@ def main() -> None:
 
     ps, colon, wall, pidx, center, normal = load_case(args)
     view = cut_oc_view(wall, center, normal, seed=7, radius_mm=ps.radius_mm,
-                       n_points=args.points)
+                       n_points=args.points, geodesic=not args.synthetic)
     print(f"{len(ps)} patches of radius {ps.radius_mm:g} mm, {np.diff(ps.offsets).mean():.0f} "
           f"points each on average; cloud {len(view.points)} points; {os.cpu_count()} cores; "
           f"load average {os.getloadavg()[0]:.1f}")
