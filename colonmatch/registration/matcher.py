@@ -31,6 +31,9 @@ class MatcherSettings:
     final_iterations: int = 10
     scale_invariant: bool = True    # cost in source units x s_ref (no reward for shrinking)
     coverage_weight: float = 0.5    # share of the cost from patch points the view leaves bare
+    facing_cos: float = 0.2         # a patch point faces the camera: normal . view > this
+    raw_starts: bool = True         # also refine from the shared starts, not only CPD's
+    raw_top: int = 4                # ... the best this many of them
 
 
 def surface_icp(surface: Surface, source: np.ndarray, T0: np.ndarray, *,
@@ -53,7 +56,8 @@ def surface_icp(surface: Surface, source: np.ndarray, T0: np.ndarray, *,
 
 def surface_cost(surface: Surface, source: np.ndarray, T: np.ndarray, *,
                  settings: MatcherSettings, s_ref: float,
-                 patch: np.ndarray | None = None) -> tuple[float, float]:
+                 patch: np.ndarray | None = None, patch_normals: np.ndarray | None = None,
+                 view_dir: np.ndarray | None = None) -> tuple[float, float]:
     """(cost in mm, fitness): RMS of capped distances; fitness = share of the cloud below cap.
 
     The cloud-to-surface distances say how well the view fits the colon *somewhere*; with
@@ -62,18 +66,33 @@ def surface_cost(surface: Surface, source: np.ndarray, T: np.ndarray, *,
     (CPD's sigma measures the same, the patch being its data). Without it, the trimmed ICP of
     a neighbouring patch slides onto the polyp and ties with the polyp's own patch (on the
     paper phantom: 0.6098 vs 0.6106 mm, a patch 8 mm away ranked first).
+
+    With ``patch_normals`` (K, 3, into the lumen) and ``view_dir`` (3,, source frame, towards
+    the camera), patch points facing away from the camera are left out of that term: the far
+    flank of a polyp seen from the side is not in the view, and counting it as unexplained
+    ranked a 12.6 mm stalked polyp's own patch last of 370. An alignment that puts the camera
+    behind most of the patch (outside the colon) gets the capped term in full.
     """
     from scipy.spatial import cKDTree
 
     P = apply_T(T, source)
     _, d = surface.closest(P)
-    unit = s_ref / np.cbrt(np.linalg.det(T[:3, :3])) if settings.scale_invariant else 1.0
+    scale = np.cbrt(np.linalg.det(T[:3, :3]))
+    unit = s_ref / scale if settings.scale_invariant else 1.0
     d = d * unit
     fitness = float(np.mean(d < settings.cap_mm))
     sq = np.minimum(d, settings.cap_mm) ** 2
     if patch is None or settings.coverage_weight == 0:
         return float(np.sqrt(np.mean(sq))), fitness
-    d_back = cKDTree(P).query(patch)[0] * unit
-    sq_back = np.minimum(d_back, settings.cap_mm) ** 2
+    if patch_normals is not None and view_dir is not None:
+        facing = patch_normals @ (T[:3, :3] @ view_dir / scale) > settings.facing_cos
+        if np.mean(facing) < 0.5:
+            sq_back = settings.cap_mm**2
+        else:
+            d_back = cKDTree(P).query(patch[facing])[0] * unit
+            sq_back = float(np.mean(np.minimum(d_back, settings.cap_mm) ** 2))
+    else:
+        d_back = cKDTree(P).query(patch)[0] * unit
+        sq_back = float(np.mean(np.minimum(d_back, settings.cap_mm) ** 2))
     w = settings.coverage_weight
-    return float(np.sqrt((1 - w) * np.mean(sq) + w * np.mean(sq_back))), fitness
+    return float(np.sqrt((1 - w) * np.mean(sq) + w * sq_back)), fitness

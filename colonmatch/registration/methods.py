@@ -57,6 +57,7 @@ class Problem:
     settings: Settings
     starts: list[np.ndarray] = dataclasses.field(default_factory=list)
     cache: dict = dataclasses.field(default_factory=dict)
+    faces_camera: bool = False       # source_dir from normals oriented to the camera (signed)
 
     def __post_init__(self):
         if not self.starts:
@@ -235,11 +236,29 @@ class MatcherMethod:
                                           min(ms.score_source, len(problem.source)),
                                           replace=False)]
 
-        def precost(i):   # the coarse CPD alignments as they stand, no ICP yet
-            c = [surface_cost(problem.surface, small, T0, settings=ms, s_ref=s_ref,
-                              patch=problem.target(i)) for T0 in coarse[i].T]
-            order = np.argsort([x[0] for x in c])[: ms.icp_starts]
-            return (c[order[0]][0], c[order[0]][1], coarse[i].T[order[0]]), order
+        def cost_of(i, T, src):
+            return surface_cost(problem.surface, src, T, settings=ms, s_ref=s_ref,
+                                patch=problem.target(i),
+                                view_dir=problem.source_dir if problem.faces_camera else None,
+                                patch_normals=np.asarray(problem.patches.point_normals(i), float))
+
+        def starts_of(i):
+            # CPD's coarse alignments, and the shared starts themselves: on a tall polyp seen
+            # from the side CPD is pulled by the flank the view does not hold (its sigma counts
+            # it), while ICP onto the surface from a start is not.
+            return (np.concatenate([coarse[i].T, problem.starts[i]]) if ms.raw_starts
+                    else coarse[i].T)
+
+        def precost(i):   # the starts as they stand, no ICP yet
+            Ts = starts_of(i)
+            cf = np.array([cost_of(i, T0, small) for T0 in Ts])
+            c = cf[:, 0]
+            n_cpd = len(coarse[i].T)
+            # The best of each kind: a raw start's unrefined cost is no fair rival to CPD's.
+            order = np.concatenate([np.argsort(c[:n_cpd])[: ms.icp_starts],
+                                    n_cpd + np.argsort(c[n_cpd:])[: ms.raw_top]])
+            b = int(order[np.argmin(c[order])])
+            return (float(c[b]), float(cf[b, 1]), Ts[b]), order
         pre = parallel_map(_timed(precost), range(problem.n), settings=st, desc="matcher pre")
         pre_cost = np.array([p[0][0][0] for p in pre])
         cand = set(np.argsort(pre_cost)[: ms.icp_top].tolist()) | set(
@@ -249,11 +268,11 @@ class MatcherMethod:
             if i not in cand:      # pruned: far behind on the coarse alignment already
                 return pre[i][0][0]
             best = None
+            Ts = starts_of(i)
             for k in pre[i][0][1]:
-                T = surface_icp(problem.surface, small, coarse[i].T[k], settings=ms,
+                T = surface_icp(problem.surface, small, Ts[k], settings=ms,
                                 iterations=ms.icp_iterations)
-                cost, fit = surface_cost(problem.surface, small, T, settings=ms, s_ref=s_ref,
-                                         patch=problem.target(i))
+                cost, fit = cost_of(i, T, small)
                 if best is None or cost < best[0]:
                     best = (cost, fit, T)
             return best
@@ -264,8 +283,7 @@ class MatcherMethod:
         def final(i):
             T = surface_icp(problem.surface, problem.source, res[i][0][2], settings=ms,
                             iterations=ms.final_iterations)
-            return (*surface_cost(problem.surface, problem.source, T, settings=ms,
-                                  s_ref=s_ref, patch=problem.target(i)), T)
+            return (*cost_of(i, T, problem.source), T)
         top = sorted(top)
         fin = dict(zip(top, parallel_map(_timed(final), top, settings=st, desc="matcher final"),
                        strict=True))

@@ -175,7 +175,8 @@ def score(cloud, patches, *, methods: Sequence[str] = DEFAULT_METHODS, surface=N
     validate_patches(patches)
     surf = Surface(surface) if surface is not None else Surface(
         None, np.asarray(patches.points_mm, float))
-    problem = Problem(P, viewing_direction(P, nrm), patches, surf, settings)
+    problem = Problem(P, viewing_direction(P, nrm), patches, surf, settings,
+                      faces_camera=nrm is not None)
     out = []
     for impl in impls:
         t = time.perf_counter()
