@@ -63,3 +63,26 @@ def test_batch_rejects_missing_case(tmp_path):
 
     with pytest.raises(InputError, match="case folder not found"):
         run_batch([tmp_path / "nope"], tmp_path / "b")
+
+
+@pytest.mark.slow
+def test_demo_prints_the_ranking_and_names_only_final_paths(tmp_path):
+    """`colonmatch demo` end to end on a small video: the ranking with the 15 mm polyp first
+    for the paper's cpd, the Table 1 ratio, and no output naming the temporary folder."""
+    from typer.testing import CliRunner
+
+    from colonmatch.cli import app
+    from colonmatch.cli import run as _  # noqa: F401  (registers demo)
+
+    out = tmp_path / "demo"
+    res = CliRunner().invoke(app, ["demo", "--out", str(out), "--size", "1280x360", "--frames", "32"])
+    assert res.exit_code == 0, res.output
+    rows = {line.split()[0]: line.split() for line in res.output.splitlines()
+            if line.split() and line.split()[0] in ("matcher", "cpd")}
+    # method, best patch, label, correct rank, sigma correct, wrong/correct polyp
+    assert rows["cpd"][2] == "polyp" and rows["cpd"][3] == "1"
+    assert float(rows["cpd"][5]) > 1.5
+    assert (out / "result" / "report.md").is_file()
+    for f in (out / "result").rglob("*"):
+        if f.suffix in (".json", ".md", ".html", ".csv"):
+            assert ".part" not in f.read_text(), f

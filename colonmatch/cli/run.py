@@ -72,11 +72,12 @@ def demo(
         typer.echo(f"      {ph.size_bytes / 1e6:.0f} MB, {ph.time_s:.1f} s")
         result = run_case(tmp / "case", tmp / "result", settings=RunSettings(poses=poses),
                           echo=typer.echo, display_dir=out / "result", display_case=out / "case")
-        tmp_names = (str(tmp.resolve()), str(tmp))
-    # run.json names its inputs by path: point them at the final folder, not the temporary one.
-    run_json = out / "result" / "run.json"
-    text = run_json.read_text().replace(tmp_names[0], str(out.resolve())).replace(tmp_names[1], str(out))
-    run_json.write_text(text)
+        # These name their inputs by path: point them at the final folder, not the temporary
+        # one, before it is renamed into place.
+        for f in (tmp / "result" / "run.json", tmp / "result" / "recon" / "reconstruction.json"):
+            if f.is_file():
+                f.write_text(f.read_text().replace(str(tmp.resolve()), str(out.resolve()))
+                             .replace(str(tmp), str(out)))
     _print_ranking(dataclasses.replace(result, out_dir=out / "result",
                                        report_md=out / "result" / result.report_md.name))
 
