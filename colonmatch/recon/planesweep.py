@@ -20,6 +20,7 @@ specular, seen by too few views or at the ends of the range are NaN.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from collections.abc import Sequence
 from typing import Literal
@@ -191,16 +192,17 @@ class _DerotatedView:
     With c = A⁻¹ K t (A = K R K⁻¹), a reference pixel x on the plane z = 1/q lands where the
     view, resampled as Y(y) = view(A (y, 1)), holds y = (x + c_xy q) / (1 + c_z q): a scale
     and a shift per plane. OpenCV's affine warp is 3-5x faster than its perspective one;
-    the resampling is done once per view, at ``up``× resolution with bicubic interpolation so
-    that the two interpolations blur no more than one.
+    the resampling is done once per view, bicubic, so that the second interpolation costs
+    little sharpness. (Resampling at 2x to spare even that made the affine warps read 4x the
+    memory and the sweep slower than the perspective warps it replaces.)
     """
 
-    def __init__(self, canvas: np.ndarray, c: np.ndarray, origin: np.ndarray, up: float,
+    def __init__(self, canvas: np.ndarray, c: np.ndarray, origin: np.ndarray,
                  q: np.ndarray, size: tuple[int, int], zero: float):
         s = 1.0 / (1.0 + c[2] * q)                                      # (P,)
         self.M = np.zeros((len(q), 2, 3))
-        self.M[:, 0, 0] = self.M[:, 1, 1] = up * s
-        self.M[:, :, 2] = up * (s[:, None] * c[None, :2] * q[:, None] - origin[None])
+        self.M[:, 0, 0] = self.M[:, 1, 1] = s
+        self.M[:, :, 2] = s[:, None] * c[None, :2] * q[:, None] - origin[None]
         self.canvas, self.size, self.zero = canvas, size, zero
 
     def warp(self, p: int, dst: np.ndarray) -> None:
@@ -227,13 +229,12 @@ def derotate_view(img: np.ndarray, A: np.ndarray, b: np.ndarray, q: np.ndarray,
     lo, hi = np.floor(y.reshape(-1, 2).min(0)) - 2, np.ceil(y.reshape(-1, 2).max(0)) + 2
     if np.any(hi - lo > _MAX_CANVAS * np.array([w, h])):
         return None
-    up = 1.0
-    cw, ch = (int(v) for v in up * (hi - lo) + 1)
-    # canvas pixel k ↔ y = k / up + lo ↔ view pixel A (y, 1)
-    H = A @ np.array([[1 / up, 0, lo[0]], [0, 1 / up, lo[1]], [0, 0, 1]])
+    cw, ch = (int(v) for v in hi - lo + 1)
+    # canvas pixel k ↔ y = k + lo ↔ view pixel A (y, 1)
+    H = A @ np.array([[1.0, 0, lo[0]], [0, 1.0, lo[1]], [0, 0, 1]])
     canvas = cv2.warpPerspective(img, H, (cw, ch), flags=cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP,
                                  borderMode=cv2.BORDER_CONSTANT, borderValue=zero)
-    return _DerotatedView(canvas, c, lo, up, q, size, zero)
+    return _DerotatedView(canvas, c, lo, q, size, zero)
 
 
 def _covers(Hs: np.ndarray, w: int, h: int) -> np.ndarray:
@@ -399,10 +400,11 @@ class _PlaneCost:
         self.ref_sq = self.ref_img * self.ref_img
         # H(d) = K R K⁻¹ + K t e_zᵀ K⁻¹ / d for every view at once.
         K_inv = np.linalg.inv(K)
+        Kt = T_view_ref[:, :3, 3] @ K.T                                  # (V, 3) K t
         self.A = np.einsum("ij,vjk,kl->vil", K, T_view_ref[:, :3, :3], K_inv)
-        self.B = np.einsum("ij,vj,l->vil", K, T_view_ref[:, :3, 3], K_inv[2])
-        self.derot = [derotate_view(img, A_v, K @ T[:3, 3], 1.0 / self.depths, (w, h), self.zero)
-                      for img, A_v, T in zip(self.prep, self.A, T_view_ref, strict=True)]
+        self.B = np.einsum("vi,l->vil", Kt, K_inv[2])
+        self.derot = [derotate_view(img, A_v, b, 1.0 / self.depths, (w, h), self.zero)
+                      for img, A_v, b in zip(self.prep, self.A, Kt, strict=True)]
         self._buffers()
 
     def _buffers(self) -> None:
@@ -413,8 +415,8 @@ class _PlaneCost:
         self.S, self.Q, self.Nf = (np.empty((h, w), np.float32) for _ in range(3))
 
     def copy(self) -> _PlaneCost:
-        other = object.__new__(_PlaneCost)
-        other.__dict__.update(self.__dict__)
+        """Shares the prepared views; has buffers of its own."""
+        other = copy.copy(self)
         other._buffers()
         return other
 

@@ -62,10 +62,14 @@ def crop_to_roi(cloud, T_world_cam: np.ndarray, *, settings: ROISettings = ROISe
     f = pts[np.argmin(np.linalg.norm(pts - f, axis=1))]
     cam_d = float(np.median(np.linalg.norm(T_world_cam[:, :3, 3] - f, axis=1)))
     radius = settings.radius_ratio * cam_d if radius is None else float(radius)
+
+    def enough(n: int, how: str) -> None:
+        if n < settings.min_points:
+            raise InputError("cloud", f"only {n} reconstructed points within {radius:.3g} of the "
+                             f"fixated point{how}: the reconstruction does not cover the polyp")
+
     keep = np.flatnonzero(np.linalg.norm(pts - f, axis=1) <= radius)
-    if len(keep) < settings.min_points:
-        raise InputError("cloud", f"only {len(keep)} reconstructed points within {radius:.3g} of the "
-                         "fixated point: the reconstruction does not cover the polyp")
+    enough(len(keep), "")
     roi = cloud.select_by_index(o3d.utility.IntVector(keep.tolist()))
     if len(keep) > settings.max_points:
         # Voxel size for about max_points points on a surface patch: area / n = voxel².
@@ -78,10 +82,7 @@ def crop_to_roi(cloud, T_world_cam: np.ndarray, *, settings: ROISettings = ROISe
     if settings.geodesic:
         d = geodesic_from(np.asarray(roi.points), f, settings.graph_neighbours)
         inside = np.flatnonzero(d <= radius)
-        if len(inside) < settings.min_points:
-            raise InputError("cloud", f"only {len(inside)} reconstructed points within {radius:.3g} "
-                             "of the fixated point along the surface: the reconstruction does not "
-                             "cover the polyp")
+        enough(len(inside), " along the surface")
         roi = roi.select_by_index(o3d.utility.IntVector(inside.tolist()))
     return roi, ROIResult(f, radius, cam_d, len(roi.points))
 

@@ -84,15 +84,14 @@ def surface_cost(surface: Surface, source: np.ndarray, T: np.ndarray, *,
     sq = np.minimum(d, settings.cap_mm) ** 2
     if patch is None or settings.coverage_weight == 0:
         return float(np.sqrt(np.mean(sq))), fitness
+    held = patch
     if patch_normals is not None and view_dir is not None:
         facing = patch_normals @ (T[:3, :3] @ view_dir / scale) > settings.facing_cos
-        if np.mean(facing) < 0.5:
-            sq_back = settings.cap_mm**2
-        else:
-            d_back = cKDTree(P).query(patch[facing])[0] * unit
-            sq_back = float(np.mean(np.minimum(d_back, settings.cap_mm) ** 2))
+        held = patch[facing] if np.mean(facing) >= 0.5 else None
+    if held is None:
+        sq_back = settings.cap_mm**2
     else:
-        d_back = cKDTree(P).query(patch)[0] * unit
+        d_back = cKDTree(P).query(held)[0] * unit
         sq_back = float(np.mean(np.minimum(d_back, settings.cap_mm) ** 2))
     w = settings.coverage_weight
     return float(np.sqrt((1 - w) * np.mean(sq) + w * sq_back)), fitness
