@@ -33,12 +33,65 @@ class MatcherSettings:
     coverage_weight: float = 0.5    # share of the cost from patch points the view leaves bare
     facing_cos: float = 0.2         # a patch point faces the camera: normal . view > this
     raw_starts: bool = True         # also refine from the shared starts, not only CPD's
-    raw_top: int = 4                # ... the best this many of them
+    raw_top: int = 8                # ... the best this many of them (4 lost a stalked polyp)
+    shift_frac: float = 0.25        # final local search: starts shifted this x patch radius ...
+    shift_directions: int = 8       # ... in this many directions along the wall (0: none) ...
+    shift_scales: tuple[float, ...] = (0.89, 1.12)   # ... and scaled by these factors
+    local_rounds: int = 2           # rounds of that search (each from the best so far)
+
+
+@dataclasses.dataclass(frozen=True)
+class PatchView:
+    """What the coverage term needs of one patch: its points (K, 3, CTC mm), their normals
+    (K, 3, into the lumen) and the cloud's viewing direction (3,, source frame, towards the
+    camera; None: every patch point counts)."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    view_dir: np.ndarray | None
+
+
+def held_points(pv: PatchView, T: np.ndarray, settings: MatcherSettings) -> np.ndarray | None:
+    """The patch points facing the camera of the aligned cloud; None if fewer than half do.
+
+    The far flank of a polyp seen from the side is not in the view; an alignment that puts
+    the camera behind most of the patch (outside the colon) holds none of it.
+    """
+    if pv.view_dir is None:
+        return pv.points
+    scale = np.cbrt(np.linalg.det(T[:3, :3]))
+    facing = pv.normals @ (T[:3, :3] @ pv.view_dir / scale) > settings.facing_cos
+    return pv.points[facing] if np.mean(facing) >= 0.5 else None
+
+
+def local_starts(T: np.ndarray, center: np.ndarray, normal: np.ndarray, *, delta: float,
+                 n_shifts: int, scales: tuple[float, ...]) -> list[np.ndarray]:
+    """Neighbours of the alignment T (4, 4) for a local search: ``n_shifts`` copies translated
+    by ``delta`` (CTC mm) in directions spread over the plane normal to ``normal`` (3,), and
+    one copy per factor in ``scales`` scaled about ``center`` (3,, the aligned cloud's centroid)."""
+    a = np.cross(normal, [1.0, 0, 0] if abs(normal[0]) < 0.9 else [0, 1.0, 0])
+    a /= np.linalg.norm(a)
+    b = np.cross(normal / np.linalg.norm(normal), a)
+    out = []
+    for phi in 2 * np.pi * np.arange(n_shifts) / max(n_shifts, 1):
+        T0 = T.copy()
+        T0[:3, 3] += delta * (np.cos(phi) * a + np.sin(phi) * b)
+        out.append(T0)
+    for f in scales:
+        T0 = T.copy()
+        T0[:3, :3] *= f
+        T0[:3, 3] = center + f * (T[:3, 3] - center)
+        out.append(T0)
+    return out
 
 
 def surface_icp(surface: Surface, source: np.ndarray, T0: np.ndarray, *,
                 settings: MatcherSettings, iterations: int) -> np.ndarray:
-    """Trimmed ICP of ``source`` (M, 3) onto ``surface`` from T0 (4, 4); returns T (4, 4)."""
+    """Trimmed ICP of ``source`` (M, 3) onto ``surface`` from T0 (4, 4); returns T (4, 4).
+
+    (Pulling the cloud over the patch's held points in each step as well, weighted as in
+    :func:`surface_cost`, was tried: it changed no rank on the benchmark's misses.)
+    """
     T = T0.copy()
     s0 = np.cbrt(np.linalg.det(T0[:3, :3]))
     for _ in range(iterations):
@@ -56,22 +109,17 @@ def surface_icp(surface: Surface, source: np.ndarray, T0: np.ndarray, *,
 
 def surface_cost(surface: Surface, source: np.ndarray, T: np.ndarray, *,
                  settings: MatcherSettings, s_ref: float,
-                 patch: np.ndarray | None = None, patch_normals: np.ndarray | None = None,
-                 view_dir: np.ndarray | None = None) -> tuple[float, float]:
+                 patch: PatchView | None = None) -> tuple[float, float]:
     """(cost in mm, fitness): RMS of capped distances; fitness = share of the cloud below cap.
 
     The cloud-to-surface distances say how well the view fits the colon *somewhere*; with
-    ``patch`` (K, 3, CTC mm) the cost also holds, with equal weight, the capped distances
-    from the patch's points to the aligned cloud: how much of *this* patch the view explains
-    (CPD's sigma measures the same, the patch being its data). Without it, the trimmed ICP of
-    a neighbouring patch slides onto the polyp and ties with the polyp's own patch (on the
-    paper phantom: 0.6098 vs 0.6106 mm, a patch 8 mm away ranked first).
-
-    With ``patch_normals`` (K, 3, into the lumen) and ``view_dir`` (3,, source frame, towards
-    the camera), patch points facing away from the camera are left out of that term: the far
-    flank of a polyp seen from the side is not in the view, and counting it as unexplained
-    ranked a 12.6 mm stalked polyp's own patch last of 370. An alignment that puts the camera
-    behind most of the patch (outside the colon) gets the capped term in full.
+    ``patch`` the cost also holds, with equal weight, the capped distances from the patch's
+    held points (:func:`held_points`) to the aligned cloud: how much of *this* patch the view
+    explains (CPD's sigma measures the same, the patch being its data). Without it, the
+    trimmed ICP of a neighbouring patch slides onto the polyp and ties with the polyp's own
+    patch (on the paper phantom: 0.6098 vs 0.6106 mm, a patch 8 mm away ranked first).
+    Counting the hidden flank as unexplained ranked a 12.6 mm stalked polyp's own patch last
+    of 370; an alignment whose camera sees less than half of the patch gets the term in full.
     """
     from scipy.spatial import cKDTree
 
@@ -84,10 +132,7 @@ def surface_cost(surface: Surface, source: np.ndarray, T: np.ndarray, *,
     sq = np.minimum(d, settings.cap_mm) ** 2
     if patch is None or settings.coverage_weight == 0:
         return float(np.sqrt(np.mean(sq))), fitness
-    held = patch
-    if patch_normals is not None and view_dir is not None:
-        facing = patch_normals @ (T[:3, :3] @ view_dir / scale) > settings.facing_cos
-        held = patch[facing] if np.mean(facing) >= 0.5 else None
+    held = held_points(patch, T, settings)
     if held is None:
         sq_back = settings.cap_mm**2
     else:

@@ -26,9 +26,16 @@ from colonmatch.registration.cpd_search import (
 )
 from colonmatch.registration.icp import ICPSettings, icp
 from colonmatch.registration.init import InitSettings, initial_transforms, lateral_extent
-from colonmatch.registration.matcher import MatcherSettings, surface_cost, surface_icp
+from colonmatch.registration.matcher import (
+    MatcherSettings,
+    PatchView,
+    local_starts,
+    surface_cost,
+    surface_icp,
+)
 from colonmatch.registration.result import RegistrationResult
 from colonmatch.registration.surface import Surface
+from colonmatch.transforms import apply_T
 
 
 @dataclasses.dataclass(frozen=True)
@@ -236,11 +243,16 @@ class MatcherMethod:
                                           min(ms.score_source, len(problem.source)),
                                           replace=False)]
 
+        def patch_view(i):
+            return PatchView(problem.target(i), np.asarray(problem.patches.point_normals(i), float),
+                             problem.source_dir if problem.faces_camera else None)
+
         def cost_of(i, T, src):
             return surface_cost(problem.surface, src, T, settings=ms, s_ref=s_ref,
-                                patch=problem.target(i),
-                                view_dir=problem.source_dir if problem.faces_camera else None,
-                                patch_normals=np.asarray(problem.patches.point_normals(i), float))
+                                patch=patch_view(i))
+
+        def icp_of(T0, src, iterations):
+            return surface_icp(problem.surface, src, T0, settings=ms, iterations=iterations)
 
         def starts_of(i):
             # CPD's coarse alignments, and the shared starts themselves: on a tall polyp seen
@@ -270,8 +282,7 @@ class MatcherMethod:
             best = None
             Ts = starts_of(i)
             for k in pre[i][0][1]:
-                T = surface_icp(problem.surface, small, Ts[k], settings=ms,
-                                iterations=ms.icp_iterations)
+                T = icp_of(Ts[k], small, ms.icp_iterations)
                 cost, fit = cost_of(i, T, small)
                 if best is None or cost < best[0]:
                     best = (cost, fit, T)
@@ -281,8 +292,25 @@ class MatcherMethod:
         top = set(np.argsort(cost)[: ms.final_top].tolist()) | set(problem.polyp_patches.tolist())
 
         def final(i):
-            T = surface_icp(problem.surface, problem.source, res[i][0][2], settings=ms,
-                            iterations=ms.final_iterations)
+            best_cost, T = res[i][0][0], res[i][0][2]
+            # Local search: ICP again from the alignment shifted along the wall and scaled. A
+            # one-sided view's centroid sits off the patch's, so every start is some mm off,
+            # and ICP from there stops in a neighbouring minimum (on four misses of the
+            # accuracy benchmark: 2.4-5.6 mm and up to 13 % in scale off the truth, at a cost
+            # above the truth's).
+            for _ in range(ms.local_rounds):
+                improved = False
+                center = apply_T(T, small).mean(0)
+                for T0 in local_starts(T, center, problem.patches.normals[i],
+                                       delta=ms.shift_frac * float(problem.patches.radius_mm),
+                                       n_shifts=ms.shift_directions, scales=ms.shift_scales):
+                    T1 = icp_of(T0, small, ms.icp_iterations)
+                    c = cost_of(i, T1, small)[0]
+                    if c < best_cost:
+                        best_cost, T, improved = c, T1, True
+                if not improved:
+                    break
+            T = icp_of(T, problem.source, ms.final_iterations)
             return (*cost_of(i, T, problem.source), T)
         top = sorted(top)
         fin = dict(zip(top, parallel_map(_timed(final), top, settings=st, desc="matcher final"),
