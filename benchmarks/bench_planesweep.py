@@ -16,7 +16,7 @@ import time
 import cv2
 import numpy as np
 
-from colonmatch.recon.planesweep import SweepSettings, plane_sweep
+from colonmatch.recon.planesweep import SweepSettings, plane_sweep, sweep_operands
 from colonmatch.recon.synthetic import plane_scene, sideways_poses
 
 
@@ -68,6 +68,20 @@ def main() -> None:
         print(f"plane sweep [{cost:8s}] {dt * 1e3:7.0f} ms/depth map = {1 / dt:5.2f} fps, "
               f"{n_eval / dt:.3g} evaluations/s  (valid {ok.mean():.0%}, "
               f"median |Δz| {np.median(err[ok]):.3f} mm)")
+        # As `reconstruct` runs it: each frame's operands made once, shared by every depth
+        # map the frame is part of; their cost is printed per frame.
+        t = time.perf_counter()
+        ops = [sweep_operands(im, cost, settings.window) for im in images]
+        dt_prep = (time.perf_counter() - t) / len(images)
+        t = time.perf_counter()
+        for _ in range(args.repeat):
+            dm2 = plane_sweep(images[ref], [ops[i] for i in others], K, T_view_ref,
+                              ref_operands=ops[ref], **kwargs)
+        dt2 = (time.perf_counter() - t) / args.repeat
+        same = np.array_equal(dm.depth, dm2.depth, equal_nan=True)
+        print(f"  operands made once per frame ({dt_prep * 1e3:.1f} ms each): {dt2 * 1e3:7.0f} ms/depth "
+              f"map = {1 / dt2:5.2f} fps, {n_eval / dt2:.3g} evaluations/s, "
+              f"{dt / dt2:.2f}x the above, same depth: {same}")
     rate_bm = bench_stereobm(max(5, args.repeat * 5))
     print(f"OpenCV StereoBM (Motorcycle 741×500, 128 disparities): {rate_bm:.3g} evaluations/s")
 

@@ -2,6 +2,7 @@
 
     python benchmarks/bench_suite.py --n 30 --out bench_out [--size 1280x360 --frames 32]
                                      [--poses gt track] [--negatives 3] [--workers 1]
+                                     [--rescore matcher]
 
 Generates (or reuses) ``n`` random phantoms with a sweep at one of their polyps, plus
 ``negatives`` phantoms whose sweep looks at a fold, runs `colonmatch batch` over them (resumable:
@@ -103,10 +104,12 @@ def main() -> None:
     ap.add_argument("--poses", nargs="+", default=["gt", "track"])
     ap.add_argument("--methods", nargs="+", default=list(RUN_METHODS))
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--rescore", nargs="*", default=[], help="methods to score again in finished cases")
     args = ap.parse_args()
     cases = make_cases(args.out, args.n, args.negatives, args.size, args.frames)
     t = time.perf_counter()
-    r = run_batch(cases, args.out / "batch", poses=args.poses, methods=args.methods, workers=args.workers)
+    r = run_batch(cases, args.out / "batch", poses=args.poses, methods=args.methods, workers=args.workers,
+                  rescore=args.rescore)
     print(f"batch: {r.n_done} run, {r.n_skipped} reused, {r.n_failed} failed, {time.perf_counter() - t:.0f} s")
     summarise(r.table, args.out / "batch")
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -14,6 +16,8 @@ from colonmatch.recon.planesweep import (
     inverse_depth_planes,
     plane_homography,
     plane_sweep,
+    sweep,
+    sweep_operands,
 )
 from colonmatch.recon.synthetic import bumpy_scene, plane_scene, sideways_poses
 from colonmatch.transforms import look_at
@@ -144,6 +148,35 @@ def test_depth_of_a_bumpy_wall(cost):
     assert np.median(err[ok]) < (0.15 if cost == "variance" else 0.5)
     assert np.percentile(err[ok], 90) < (1.0 if cost == "variance" else 2.5)
     assert np.all(dm.confidence[~ok] == 0)
+
+
+@pytest.mark.parametrize("cost", ["variance", "zncc"])
+def test_tracked_minima_equal_those_of_the_whole_cost_volume(cost):
+    """The streaming minima (two threads of planes, merged) are those of the full volume."""
+    ref, views, T_view_ref, _ = _bumpy_views()
+    depths = inverse_depth_planes(18.0, 60.0, 24)
+    costs = {}
+    sweep(ref, views, K, T_view_ref, depths, cost=cost, window=7,
+          callback=lambda p, c: costs.__setitem__(p, c.copy()))
+    m = sweep(ref, views, K, T_view_ref, depths, cost=cost, window=7, threads=2)
+    # From operands made once per frame (as reconstruct does): the same minima.
+    m_op = sweep(sweep_operands(ref, cost, 7), [sweep_operands(v, cost, 7) for v in views], K,
+                 T_view_ref, depths, cost=cost, window=7, threads=2)
+    for a, b in zip(dataclasses.astuple(m), dataclasses.astuple(m_op), strict=True):
+        np.testing.assert_array_equal(a, b)
+    C = np.stack([costs[p] for p in range(len(depths))])                 # (P, H, W)
+    left = np.concatenate([np.full_like(C[:1], np.inf), C[:-1]])
+    right = np.concatenate([C[1:], np.full_like(C[:1], np.inf)])
+    is_min = (C < left) & (C <= right)
+    local = np.where(is_min, C, np.inf)
+    order = np.sort(local, axis=0)
+    k = np.argmin(local, axis=0)                                          # first of ties
+    np.testing.assert_array_equal(m.k, k)
+    np.testing.assert_array_equal(m.c_best, order[0])
+    np.testing.assert_array_equal(m.c_second, order[1])
+    i, j = np.indices(k.shape)
+    np.testing.assert_array_equal(m.c_left, C[np.maximum(k - 1, 0), i, j])
+    np.testing.assert_array_equal(m.c_right, C[np.minimum(k + 1, len(depths) - 1), i, j])
 
 
 def test_robust_cost_survives_moving_light():

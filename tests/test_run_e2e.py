@@ -47,6 +47,23 @@ def test_run_and_batch_on_a_small_paper_phantom(e2e_case, tmp_path):
     r2 = run_batch([e2e_case], tmp_path / "batch", poses=("gt",), methods=methods, progress=False)
     assert (r2.n_done, r2.n_skipped) == (0, 1)
     assert open(r2.table).read() == before
+    # Rescored in place: the reconstruction is kept, cpd comes back the same (deterministic)
+    # beside the matcher's untouched rows, and a second rescore finds nothing to redo.
+    from colonmatch.run.rescore import rescore_result
+
+    cloud_mtime = (res / "recon" / "cloud.ply").stat().st_mtime_ns
+    r3 = run_batch([e2e_case], tmp_path / "batch", poses=("gt",), methods=methods,
+                   progress=False, rescore=("cpd",))
+    assert r3.n_failed == 0
+    assert rescore_result(res, ("cpd",)) == []
+
+    def no_time(text):
+        return [{k: v for k, v in r.items() if k != "time_s"} for r in csv.DictReader(text)]
+    assert no_time(open(r3.table)) == no_time(before.splitlines())
+    assert (res / "recon" / "cloud.ply").stat().st_mtime_ns == cloud_mtime
+    assert "cpd" in json.loads((res / "run.json").read_text())["rescored"]
+    scores = list(csv.DictReader(open(res / "score" / "scores.csv")))
+    assert sorted({r["method"] for r in scores}) == ["cpd", "matcher"] and len(scores) == 2 * 370
 
 
 def test_run_case_rejects_a_folder_without_ct(tmp_path):

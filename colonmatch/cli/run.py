@@ -90,11 +90,13 @@ def batch(
     method: list[str] = typer.Option(None, "--method", help="Scoring methods (default: all but pycpd)."),
     scheduler: str = typer.Option(None, help="Address of an existing Dask scheduler."),
     workers: int = typer.Option(1, help="Local Dask worker processes (each uses the machine's cores)."),
+    rescore: list[str] = typer.Option(None, "--rescore", help="Methods to score again in finished "
+                                      "cases (after changing them); reconstruction and CTC are kept."),
 ) -> None:
     """Score many cases × pose modes × methods on Dask into one resumable table."""
     from colonmatch.run.batch import run_batch
     from colonmatch.run.pipeline import RUN_METHODS
 
     r = run_batch(cases, out, poses=poses, methods=tuple(method) if method else RUN_METHODS,
-                  scheduler=scheduler, workers=workers)
+                  scheduler=scheduler, workers=workers, rescore=tuple(rescore or ()))
     typer.echo(f"{r.n_done} run, {r.n_skipped} already done, {r.n_failed} failed → {r.table}")

@@ -16,7 +16,13 @@ from colonmatch.io.intrinsics import Intrinsics, read_intrinsics
 from colonmatch.io.trajectory import read_tum, write_tum
 from colonmatch.recon.frames import Frames, FrameSettings, load_frames
 from colonmatch.recon.fusion import FusionSettings, fuse_depth_maps
-from colonmatch.recon.planesweep import DepthMap, SweepSettings, plane_sweep
+from colonmatch.recon.planesweep import (
+    DepthMap,
+    Operands,
+    SweepSettings,
+    plane_sweep,
+    sweep_operands,
+)
 from colonmatch.recon.tracking import (
     TrackingSettings,
     check_parallax,
@@ -141,12 +147,20 @@ def reconstruct(frames, intrinsics: Intrinsics | str | Path, out_dir: str | Path
     # One plane sweep per reference frame with its neighbouring views.
     t0 = time.perf_counter()
     depth: dict[int, np.ndarray] = {}
+    # Each frame's cost operands (ZNCC: its local normalisation) are made once, not once per
+    # depth map it takes part in (a tenth of a sweep's time at 32 views).
+    operands: dict[int, Operands] = {}
+
+    def operands_of(i: int) -> Operands:
+        if i not in operands:
+            operands[i] = sweep_operands(fr.gray[i], settings.sweep.cost, settings.sweep.window)
+        return operands[i]
     for r in refs:
         views = view_indices(r, len(fr), settings.sweep.n_views)
         T_view_ref = np.stack([np.linalg.inv(T_world_cam[v]) @ T_world_cam[r] for v in views])
-        dm: DepthMap = plane_sweep(fr.gray[r], [fr.gray[v] for v in views], K, T_view_ref,
+        dm: DepthMap = plane_sweep(fr.gray[r], [operands_of(v) for v in views], K, T_view_ref,
                                    settings=settings.sweep, depth_range=depth_range,
-                                   ref_mask=fr.specular[r])
+                                   ref_mask=fr.specular[r], ref_operands=operands_of(r))
         depth[r] = dm.depth
         if callback is not None:
             callback(r, dm)

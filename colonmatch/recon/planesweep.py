@@ -138,6 +138,29 @@ def quantise_zncc(normalised: np.ndarray) -> np.ndarray:
     return np.clip(q, 0, 255).astype(np.uint8)
 
 
+@dataclasses.dataclass(frozen=True)
+class Operands:
+    """One image as the sweep's cost reads it: ``as_ref`` when it is the reference (float32),
+    ``as_view`` when it is warped (uint8 where it can be). Made once per frame by
+    :func:`sweep_operands`, they serve every depth map that frame is part of."""
+
+    as_ref: np.ndarray
+    as_view: np.ndarray
+
+
+_ZNCC_EPS = 4.0     # gray levels²: keeps flat regions' normalisation finite
+
+
+def sweep_operands(image: np.ndarray, cost: CostName, window: int) -> Operands:
+    """The cost's operands of one image (ZNCC: normalised by its local mean and deviation)."""
+    if cost == "zncc":
+        normalised = normalise_local(image, window, _ZNCC_EPS)
+        return Operands(normalised, quantise_zncc(normalised))
+    view = np.asarray(image)
+    return Operands(np.asarray(image, np.float32),
+                    view if view.dtype == np.uint8 else view.astype(np.float32))
+
+
 def local_std(image: np.ndarray, window: int) -> np.ndarray:
     img = image.astype(np.float32)
     mu = cv2.blur(img, (window, window), borderType=cv2.BORDER_REFLECT)
@@ -265,7 +288,11 @@ class SweepMinima:
 
 
 class _MinTracker:
-    """Running best / second-best local minimum of the cost curve, three planes at a time."""
+    """Running best / second-best local minimum of the cost curve, three planes at a time.
+
+    The masked updates are OpenCV's (``compare``, ``copyTo``): 2-2.5x faster than numpy's
+    ``putmask`` on these 260k-pixel planes, and they were a sixth of the sweep's time.
+    """
 
     def __init__(self, shape: tuple[int, int]):
         self.m1 = np.full(shape, np.inf, np.float32)
@@ -274,19 +301,25 @@ class _MinTracker:
         self.cl = np.zeros(shape, np.float32)
         self.cr = np.zeros(shape, np.float32)
         self.n = np.zeros(shape, np.uint8)
+        self._better, self._below2, self._second = (np.empty(shape, np.uint8) for _ in range(3))
 
     def offer(self, idx: int, left: np.ndarray, c: np.ndarray, right: np.ndarray,
               n: np.ndarray, is_min: np.ndarray) -> None:
-        """Plane ``idx`` with cost ``c`` is a local minimum where ``is_min``."""
-        better = is_min & (c < self.m1)
-        second = is_min & ~better & (c < self.m2)
-        np.putmask(self.m2, better, self.m1)
-        np.putmask(self.m2, second, c)
-        np.putmask(self.m1, better, c)
+        """Plane ``idx`` with cost ``c`` is a local minimum where ``is_min`` (uint8, 255)."""
+        better, below2, second = self._better, self._below2, self._second
+        cv2.compare(c, self.m1, cv2.CMP_LT, dst=better)
+        cv2.bitwise_and(better, is_min, dst=better)
+        cv2.compare(c, self.m2, cv2.CMP_LT, dst=below2)
+        cv2.bitwise_and(below2, is_min, dst=below2)
+        # m1 <= m2, so "better" lies within "below2": their xor is below2 and not better.
+        cv2.bitwise_xor(below2, better, dst=second)
+        cv2.copyTo(self.m1, better, self.m2)
+        cv2.copyTo(c, second, self.m2)
+        cv2.copyTo(c, better, self.m1)
         np.putmask(self.k, better, idx)
-        np.putmask(self.cl, better, left)
-        np.putmask(self.cr, better, right)
-        np.putmask(self.n, better, n)
+        cv2.copyTo(left, better, self.cl)
+        cv2.copyTo(right, better, self.cr)
+        cv2.copyTo(n, better, self.n)
 
     def merge(self, other: _MinTracker) -> None:
         """Take in the minima another tracker found over other planes (later ones: ties
@@ -303,14 +336,15 @@ class _MinTracker:
                            c_second=self.m2, n_views=self.n)
 
 
-def sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray, T_view_ref: np.ndarray,
-          depths: np.ndarray, *, cost: CostName = "variance", window: int = 7,
-          callback=None, threads: int = 2) -> SweepMinima:
+def sweep(ref: np.ndarray | Operands, views: Sequence[np.ndarray | Operands], K: np.ndarray,
+          T_view_ref: np.ndarray, depths: np.ndarray, *, cost: CostName = "variance",
+          window: int = 7, callback=None, threads: int = 2) -> SweepMinima:
     """Sweep the planes and keep, per pixel, what the depth selection needs.
 
     Args:
-        ref: (H, W) reference image, gray levels.
-        views: V images (H, W) of the other views.
+        ref: (H, W) reference image, gray levels, or its :func:`sweep_operands`.
+        views: V images (H, W) of the other views, or their operands (a pipeline that
+            sweeps many depth maps prepares each frame once).
         K: (3, 3) intrinsics shared by all images.
         T_view_ref: (V, 4, 4) reference-camera to view-camera transforms.
         depths: (P,) plane depths.
@@ -321,7 +355,10 @@ def sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray, T_view_re
             thread per core beats OpenCV's per-call threading, which leaves the numpy steps
             between its calls on one core (2 cores: 1.3x).
     """
-    plane_cost = _PlaneCost(ref, views, K, T_view_ref, depths, cost=cost, window=window)
+    def operands(img):
+        return img if isinstance(img, Operands) else sweep_operands(img, cost, window)
+    plane_cost = _PlaneCost(operands(ref), [operands(v) for v in views], K, T_view_ref, depths,
+                            cost=cost, window=window)
     n = len(depths)
     runs = 1 if callback is not None or n < 8 else max(1, min(int(threads), n // 4))
     if runs == 1:
@@ -352,6 +389,7 @@ def _sweep_run(plane_cost: _PlaneCost, start: int, stop: int, callback) -> _MinT
     # Rolling cost planes (k − 1, k, k + 1) and view counts.
     c_prev, c_mid, c_next = (np.empty((h, w), np.float32) for _ in range(3))
     n_prev, n_mid, n_next = (np.empty((h, w), np.uint8) for _ in range(3))
+    is_min, below_right = np.empty((h, w), np.uint8), np.empty((h, w), np.uint8)
     plane_cost(first, c_mid, n_mid)
     if callback is not None:
         callback(first, c_mid)
@@ -366,11 +404,13 @@ def _sweep_run(plane_cost: _PlaneCost, start: int, stop: int, callback) -> _MinT
             left = c_prev if k > 0 else c_mid
             right = c_next if k < n - 1 else c_mid
             if k == 0:
-                is_min = c_mid <= right
+                cv2.compare(c_mid, right, cv2.CMP_LE, dst=is_min)
             elif k == n - 1:
-                is_min = c_mid < left
+                cv2.compare(c_mid, left, cv2.CMP_LT, dst=is_min)
             else:
-                is_min = (c_mid < left) & (c_mid <= right)
+                cv2.compare(c_mid, left, cv2.CMP_LT, dst=is_min)
+                cv2.compare(c_mid, right, cv2.CMP_LE, dst=below_right)
+                cv2.bitwise_and(is_min, below_right, dst=is_min)
             tracker.offer(k, left, c_mid, right, n_mid, is_min)
         c_prev, c_mid, c_next = c_mid, c_next, c_prev
         n_prev, n_mid, n_next = n_mid, n_next, n_prev
@@ -381,22 +421,18 @@ class _PlaneCost:
     """The aggregated cost of one plane, ``(p, cost_out, count_out)``; its buffers are its
     own, so that each thread works on a :meth:`copy`."""
 
-    def __init__(self, ref, views, K, T_view_ref, depths, *, cost: CostName, window: int):
-        h, w = ref.shape
+    def __init__(self, ref: Operands, views: Sequence[Operands], K, T_view_ref, depths, *,
+                 cost: CostName, window: int):
+        h, w = ref.as_ref.shape
         self.shape, self.depths, self.cost, self.window = (h, w), np.asarray(depths), cost, window
         # Views are warped as uint8 where they can be: OpenCV's fixed-point bilinear warp of
         # 8-bit images runs about twice as fast as its float32 one, and the warps are most
         # of the sweep's time. The sums (S, Q) stay float32.
-        if cost == "zncc":
-            eps = 4.0
-            self.prep = [quantise_zncc(normalise_local(v, window, eps)) for v in views]
-            self.ref_img = normalise_local(ref, window, eps)
-            self.zero = ZNCC_ZERO
-        else:
-            as_u8 = all(np.asarray(v).dtype == np.uint8 for v in views)
-            self.prep = [np.asarray(v, np.uint8 if as_u8 else np.float32) for v in views]
-            self.ref_img = np.asarray(ref, np.float32)
-            self.zero = 0
+        self.prep = [v.as_view for v in views]
+        if len({p.dtype for p in self.prep}) > 1:
+            self.prep = [p.astype(np.float32) for p in self.prep]
+        self.ref_img = ref.as_ref
+        self.zero = ZNCC_ZERO if cost == "zncc" else 0
         self.ref_sq = self.ref_img * self.ref_img
         # H(d) = K R K⁻¹ + K t e_zᵀ K⁻¹ / d for every view at once.
         K_inv = np.linalg.inv(K)
@@ -510,15 +546,18 @@ def select_depth(m: SweepMinima, depths: np.ndarray) -> tuple[np.ndarray, np.nda
     return (1.0 / inv_refined).astype(np.float32), ratio, interior
 
 
-def plane_sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray,
+def plane_sweep(ref: np.ndarray, views: Sequence[np.ndarray | Operands], K: np.ndarray,
                 T_view_ref: np.ndarray, *, settings: SweepSettings = SweepSettings(),
                 depth_range: tuple[float, float] | None = None,
-                ref_mask: np.ndarray | None = None, callback=None) -> DepthMap:
+                ref_mask: np.ndarray | None = None, callback=None,
+                ref_operands: Operands | None = None) -> DepthMap:
     """Depth map of ``ref`` from ``views`` (see the module docstring).
 
     Args:
         ref: (H, W) reference image (uint8 or float gray levels).
-        views: V ≤ n_views − 1 images of the same size.
+        views: V ≤ n_views − 1 images of the same size, or their :func:`sweep_operands`
+            for ``settings`` (made once per frame when many depth maps share the frames).
+        ref_operands: the reference's operands, if already made.
         K: (3, 3) pinhole intrinsics.
         T_view_ref: (V, 4, 4) reference-camera to view-camera transforms.
         depth_range: (near, far); overrides ``settings.depth_range``.
@@ -532,7 +571,8 @@ def plane_sweep(ref: np.ndarray, views: Sequence[np.ndarray], K: np.ndarray,
         raise InputError("views", "the plane sweep needs at least one view besides the reference")
     T_view_ref = np.asarray(T_view_ref, dtype=np.float64).reshape(-1, 4, 4)
     depths = inverse_depth_planes(rng[0], rng[1], settings.n_planes)
-    minima = sweep(ref, views, K, T_view_ref, depths, cost=settings.cost,
+    minima = sweep(ref if ref_operands is None else ref_operands, views, K, T_view_ref,
+                   depths, cost=settings.cost,
                    window=settings.window, callback=callback, threads=settings.threads)
     depth, ratio, interior = select_depth(minima, depths)
     if settings.cost == "zncc":

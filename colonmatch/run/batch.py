@@ -1,7 +1,8 @@
 """`run_batch`: many cases × settings through `run_case` on Dask, collected into one table.
 
 Each case's result folder is written atomically by `run_case`, so a folder with ``run.json``
-is finished: after a crash the batch skips it and loses nothing. The table is rebuilt from
+is finished: after a crash the batch skips it and loses nothing. ``rescore`` names methods to
+score again in finished folders (after a change to them: `colonmatch.run.rescore`). The table is rebuilt from
 the finished folders at the end of every batch (CSV, one row per case, pose mode and method).
 """
 
@@ -56,6 +57,18 @@ def _run_one(job: BatchJob, methods: tuple[str, ...]) -> dict:
         return {"case": str(job.case), "poses": job.poses, "status": f"failed: {exc!r} {tb}"}
 
 
+def _rescore_one(job: BatchJob, methods: tuple[str, ...]) -> dict:
+    """Rescore ``methods`` in one finished folder on a worker; failures come back as status."""
+    from colonmatch.registration.methods import Settings
+    from colonmatch.run.rescore import rescore_result
+
+    try:
+        rescore_result(job.out, methods, settings=RunSettings(score=Settings(progress=False)))
+        return {"case": str(job.case), "poses": job.poses, "status": "ok"}
+    except Exception as exc:  # one bad folder must not stop the batch
+        return {"case": str(job.case), "poses": job.poses, "status": f"rescore failed: {exc!r}"}
+
+
 def rows_of(result_dir: Path, case: str, poses: str) -> list[dict]:
     """Table rows of one finished result folder (one per method)."""
     figs = json.loads((result_dir / "paper_figures.json").read_text())
@@ -84,7 +97,7 @@ def rows_of(result_dir: Path, case: str, poses: str) -> list[dict]:
 
 def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequence[str] = ("gt",),
               methods: Sequence[str] = RUN_METHODS, scheduler: str | None = None, workers: int = 1,
-              progress: bool = True) -> BatchResult:
+              progress: bool = True, rescore: Sequence[str] = ()) -> BatchResult:
     """Run every case with every pose mode; resumable; returns where the table is.
 
     Args:
@@ -92,6 +105,8 @@ def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequen
         poses: pose modes for `run_case` (``gt``, ``track``, ``auto``).
         scheduler: address of an existing Dask scheduler; None starts a LocalCluster with
             ``workers`` single-threaded processes.
+        rescore: methods to score again in the folders already finished (those whose
+            recorded settings for the method are not the current ones).
     """
     from dask.distributed import Client, LocalCluster, as_completed
     from tqdm import tqdm
@@ -105,16 +120,18 @@ def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequen
     if len(set(names)) != len(names):
         raise InputError("cases", "two case folders share a name; results would collide")
     (out_dir / "cases").mkdir(parents=True, exist_ok=True)
-    jobs, skipped = [], 0
+    jobs, redo, skipped = [], [], 0
     for c in cases:
         for p in poses:
             res = out_dir / "cases" / f"{c.name}__{p}"
             if (res / "run.json").is_file():
                 skipped += 1
+                if rescore:
+                    redo.append(BatchJob(c.resolve(), p, res))
                 continue
             jobs.append(BatchJob(c.resolve(), p, res))
     failed: list[dict] = []
-    if jobs:
+    if jobs or redo:
         if scheduler:
             client = Client(scheduler)
             cluster = None
@@ -123,7 +140,8 @@ def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequen
                                    dashboard_address=None, host="127.0.0.1")
             client = Client(cluster)
         try:
-            futures = [client.submit(_run_one, j, tuple(methods), pure=False) for j in jobs]
+            futures = [client.submit(_rescore_one, j, tuple(rescore), pure=False) for j in redo]
+            futures += [client.submit(_run_one, j, tuple(methods), pure=False) for j in jobs]
             for fut in tqdm(as_completed(futures), total=len(futures), desc="batch", disable=not progress):
                 r = fut.result()
                 if r["status"] != "ok":
