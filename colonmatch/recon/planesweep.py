@@ -457,16 +457,38 @@ class _PlaneCost:
         return other
 
     def __call__(self, p: int, c_out: np.ndarray, N: np.ndarray) -> None:
-        h, w = self.shape
-        S, Q, Nf, warped, quad_mask = self.S, self.Q, self.Nf, self.warped, self.quad_mask
+        S, Q, Nf = self.S, self.Q, self.Nf
         Hs = self.A + self.B / self.depths[p]
-        H_invs = np.linalg.inv(Hs)
         if self.cost == "zncc":
             S.fill(0.0)
         else:
             # The reference is view 0 of eq. 1: it starts the sums.
             np.copyto(S, self.ref_img)
             np.copyto(Q, self.ref_sq)
+        self._view_sums(p, Hs, N)
+        np.copyto(Nf, N)
+        win = (self.window, self.window)
+        if self.cost == "zncc":
+            # 1 − mean_i ZNCC(ref, view_i) ≈ 1 − box(Î_ref · Σ_i Î_i) / (N − 1), with
+            # Σ_i Î_i = S / ZNCC_SCALE undoing the quantisation (S holds q − ZNCC_ZERO).
+            cv2.subtract(Nf, 1.0, dst=Nf)
+            cv2.multiply(S, self.ref_img, dst=S, scale=1.0 / ZNCC_SCALE)
+            cv2.divide(S, cv2.max(Nf, 1.0), dst=S)
+            cv2.boxFilter(S, -1, win, dst=c_out, normalize=True, borderType=cv2.BORDER_REFLECT)
+            cv2.subtract(1.0, c_out, dst=c_out)
+        else:
+            # eq. 1–2: ζ = (1/N) Σ I_i² − sᵀs, s = (1/N) Σ I_i.
+            cv2.divide(S, Nf, dst=S)
+            cv2.divide(Q, Nf, dst=Q)
+            cv2.multiply(S, S, dst=S)
+            cv2.subtract(Q, S, dst=Q)
+            cv2.boxFilter(Q, -1, win, dst=c_out, normalize=True, borderType=cv2.BORDER_REFLECT)
+
+    def _view_sums(self, p: int, Hs: np.ndarray, N: np.ndarray) -> None:
+        """Add the views' warps on plane p to S (and Q); N gets the views that see each pixel."""
+        h, w = self.shape
+        S, Q, warped, quad_mask = self.S, self.Q, self.warped, self.quad_mask
+        H_invs = np.linalg.inv(Hs)
         # ZNCC sums every view over the whole image: outside its footprint a view reads the
         # quantised zero, which adds nothing, and a sample on the footprint's rim, blended
         # with it, only weakens that view's correlation there. The count of views that see
@@ -503,25 +525,8 @@ class _PlaneCost:
             if masked:
                 cv2.accumulateSquare(warped, Q, mask=mask)
         cv2.add(N, n_full, dst=N)
-        np.copyto(Nf, N)
-        win = (self.window, self.window)
-        if self.cost == "zncc":
-            # 1 − mean_i ZNCC(ref, view_i) ≈ 1 − box(Î_ref · Σ_i Î_i) / (N − 1), with
-            # Σ_i Î_i = (S − ZNCC_ZERO · V) / ZNCC_SCALE undoing the quantisation (all V
-            # views were summed, each reading ZNCC_ZERO where it does not see the pixel).
+        if not masked:    # every view read the quantised zero where it does not see
             cv2.subtract(S, float(ZNCC_ZERO * len(self.prep)), dst=S)
-            cv2.subtract(Nf, 1.0, dst=Nf)
-            cv2.multiply(S, self.ref_img, dst=S, scale=1.0 / ZNCC_SCALE)
-            cv2.divide(S, cv2.max(Nf, 1.0), dst=S)
-            cv2.boxFilter(S, -1, win, dst=c_out, normalize=True, borderType=cv2.BORDER_REFLECT)
-            cv2.subtract(1.0, c_out, dst=c_out)
-        else:
-            # eq. 1–2: ζ = (1/N) Σ I_i² − sᵀs, s = (1/N) Σ I_i.
-            cv2.divide(S, Nf, dst=S)
-            cv2.divide(Q, Nf, dst=Q)
-            cv2.multiply(S, S, dst=S)
-            cv2.subtract(Q, S, dst=Q)
-            cv2.boxFilter(Q, -1, win, dst=c_out, normalize=True, borderType=cv2.BORDER_REFLECT)
 
 
 def select_depth(m: SweepMinima, depths: np.ndarray) -> tuple[np.ndarray, np.ndarray,
