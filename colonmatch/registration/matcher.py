@@ -85,6 +85,31 @@ def local_starts(T: np.ndarray, center: np.ndarray, normal: np.ndarray, *, delta
     return out
 
 
+def local_search(surface: Surface, source: np.ndarray, T: np.ndarray, cost: float, cost_fn,
+                 normal: np.ndarray, *, settings: MatcherSettings, radius_mm: float) -> np.ndarray:
+    """ICP again from neighbours of the alignment T (4, 4) whose ``cost`` is known, keeping
+    whichever ends at a lower ``cost_fn(T)``; rounds repeat from the best until none improves.
+
+    Why: a one-sided view's centroid sits off its patch's centroid, so every shared start is
+    some mm off, and ICP from there stops in a neighbouring minimum. On the four misses of the
+    accuracy benchmark the true patch ended 2.4-5.6 mm and up to 13 % in scale off the
+    truth, at a cost above the truth's; with this search all four rank first.
+    """
+    for _ in range(settings.local_rounds):
+        improved = False
+        center = apply_T(T, source).mean(0)
+        for T0 in local_starts(T, center, normal, delta=settings.shift_frac * radius_mm,
+                               n_shifts=settings.shift_directions, scales=settings.shift_scales):
+            T1 = surface_icp(surface, source, T0, settings=settings,
+                             iterations=settings.icp_iterations)
+            c = cost_fn(T1)
+            if c < cost:
+                cost, T, improved = c, T1, True
+        if not improved:
+            break
+    return T
+
+
 def surface_icp(surface: Surface, source: np.ndarray, T0: np.ndarray, *,
                 settings: MatcherSettings, iterations: int) -> np.ndarray:
     """Trimmed ICP of ``source`` (M, 3) onto ``surface`` from T0 (4, 4); returns T (4, 4).

@@ -29,13 +29,12 @@ from colonmatch.registration.init import InitSettings, initial_transforms, later
 from colonmatch.registration.matcher import (
     MatcherSettings,
     PatchView,
-    local_starts,
+    local_search,
     surface_cost,
     surface_icp,
 )
 from colonmatch.registration.result import RegistrationResult
 from colonmatch.registration.surface import Surface
-from colonmatch.transforms import apply_T
 
 
 @dataclasses.dataclass(frozen=True)
@@ -292,24 +291,9 @@ class MatcherMethod:
         top = set(np.argsort(cost)[: ms.final_top].tolist()) | set(problem.polyp_patches.tolist())
 
         def final(i):
-            best_cost, T = res[i][0][0], res[i][0][2]
-            # Local search: ICP again from the alignment shifted along the wall and scaled. A
-            # one-sided view's centroid sits off the patch's, so every start is some mm off,
-            # and ICP from there stops in a neighbouring minimum (on four misses of the
-            # accuracy benchmark: 2.4-5.6 mm and up to 13 % in scale off the truth, at a cost
-            # above the truth's).
-            for _ in range(ms.local_rounds):
-                improved = False
-                center = apply_T(T, small).mean(0)
-                for T0 in local_starts(T, center, problem.patches.normals[i],
-                                       delta=ms.shift_frac * float(problem.patches.radius_mm),
-                                       n_shifts=ms.shift_directions, scales=ms.shift_scales):
-                    T1 = icp_of(T0, small, ms.icp_iterations)
-                    c = cost_of(i, T1, small)[0]
-                    if c < best_cost:
-                        best_cost, T, improved = c, T1, True
-                if not improved:
-                    break
+            T = local_search(problem.surface, small, res[i][0][2], res[i][0][0],
+                             lambda T1: cost_of(i, T1, small)[0], problem.patches.normals[i],
+                             settings=ms, radius_mm=float(problem.patches.radius_mm))
             T = icp_of(T, problem.source, ms.final_iterations)
             return (*cost_of(i, T, problem.source), T)
         top = sorted(top)
