@@ -68,3 +68,23 @@ def test_icp_recovers_a_small_offset(kind):
     else:
         assert err < 0.3
     assert fit > 0.95
+
+
+def test_a_diverged_icp_run_keeps_its_start(monkeypatch):
+    """A run that returns a non-finite transform (a collapsed scale) is a failed start: the
+    result is the start pose, finite, and it matches nothing."""
+    import open3d as o3d
+
+    class Diverged:
+        transformation = np.full((4, 4), np.nan)
+        fitness, inlier_rmse = 0.7, 0.1
+
+    monkeypatch.setattr(o3d.pipelines.registration, "registration_icp",
+                        lambda *a, **k: Diverged())
+    X, nX = bump(300, 1)
+    T0 = np.eye(4)
+    T0[:3, 3] = [0.5, 0.0, 0.0]
+    T, _, _, fit, b = icp(X, nX, X[:100], T0[None], max_distance_mm=4.0,
+                          settings=ICPSettings(kind="point"))
+    np.testing.assert_array_equal(T, T0)
+    assert fit == 0.0 and b == 0

@@ -80,7 +80,13 @@ def icp(target: np.ndarray, target_normals: np.ndarray, source: np.ndarray,
                                           relative_rmse=settings.relative_rmse,
                                           max_iteration=iters)
         r = run(src, tgt, max_distance_mm, T0, est, crit)
-        return np.asarray(r.transformation), r.fitness, r.inlier_rmse
+        T = np.asarray(r.transformation)
+        if not np.all(np.isfinite(T)) or abs(np.linalg.det(T[:3, :3])) < 1e-12:
+            # Point-to-point with scaling can collapse the scale to nothing and return NaN (it
+            # did on one of the accuracy benchmark's clouds): a failed run keeps its start and
+            # counts as matching nothing.
+            return np.array(T0, float), 0.0, 0.0
+        return T, r.fitness, r.inlier_rmse
 
     coarse = [one(T0, settings.coarse_iterations, small) for T0 in T_starts]
     # Rank the starts by a residual that a collapsing fit cannot game: unmatched points count.
