@@ -79,6 +79,8 @@ def main() -> None:
     ap.add_argument("--synthetic", action="store_true", help="synthetic tubes, not phantoms")
     ap.add_argument("--work", type=Path, default=None, help="folder for phantoms (cached)")
     ap.add_argument("--json", type=Path, default=None, help="write the per-cloud records here")
+    ap.add_argument("--resume", action="store_true",
+                    help="keep the records already in --json and go on from the next cloud")
     ap.add_argument("--set", action="append", default=[], metavar="STAGE.FIELD=VALUE",
                     help="override a setting, e.g. matcher.icp_scale=False (an ablation)")
     args = ap.parse_args()
@@ -101,12 +103,21 @@ def main() -> None:
     cases = (synthetic_cases(args.radius, args.clouds, args.views_per_polyp) if args.synthetic
              else phantom_cases(work, args.radius, args.clouds, args.views_per_polyp))
     records = []
+    if args.resume and args.json and args.json.is_file():
+        records = json.loads(args.json.read_text())
+        if any(set(methods) - set(r) for r in records):
+            sys.exit(f"{args.json}: its records lack some of the methods {methods}")
+    done = len(records)
+    n_seen = 0
     for name, patches, colon, wall, polyps in cases:
         polyp_idx = np.flatnonzero(np.asarray(patches.polyp_ids) >= 0)
         for j, (pidx, center, normal, diam) in enumerate(polyps):
             for v in range(args.views_per_polyp):
                 if len(records) >= args.clouds:
                     break
+                n_seen += 1
+                if n_seen <= done:          # resumed: this cloud is already scored
+                    continue
                 view = cut_oc_view(wall, center, normal, seed=1000 * j + v + 7,
                                    radius_mm=patches.radius_mm, n_points=args.points,
                                    geodesic=not args.synthetic)
