@@ -53,7 +53,7 @@ def _run_one(job: BatchJob, methods: tuple[str, ...]) -> dict:
     except InputError as exc:
         return {"case": str(job.case), "poses": job.poses, "status": f"input error: {exc}"}
     except Exception as exc:  # a crash in one case must not stop the batch
-        tb = traceback.format_exc(limit=3).replace("\n", " | ")
+        tb = traceback.format_exc(limit=-3).replace("\n", " | ")   # where it failed
         return {"case": str(job.case), "poses": job.poses, "status": f"failed: {exc!r} {tb}"}
 
 
