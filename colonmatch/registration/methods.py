@@ -9,6 +9,7 @@ and Open3D release the GIL in their kernels) under a tqdm progress bar.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -242,6 +243,7 @@ class MatcherMethod:
                                           min(ms.score_source, len(problem.source)),
                                           replace=False)]
 
+        @functools.cache      # every cost of patch i reads it: build it once per patch
         def patch_view(i):
             return PatchView(problem.target(i), np.asarray(problem.patches.point_normals(i), float),
                              problem.source_dir if problem.faces_camera else None)
