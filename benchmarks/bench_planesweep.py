@@ -5,7 +5,7 @@ views, real time (15 fps) on a GPU. The rate counted here is view·plane·pixel 
 evaluations per second (one warped sample accumulated into the cost, the reference
 counted as a view, as in eq. 1); StereoBM's is disparity·pixel evaluations per second.
 
-    .venv/bin/python benchmarks/bench_planesweep.py [--planes 64] [--views 32] [--repeat 2]
+    .venv/bin/python benchmarks/bench_planesweep.py [--planes 64] [--views 32] [--repeat 5]
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--planes", type=int, default=64)
     ap.add_argument("--views", type=int, default=32)
-    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--cost", default="both", choices=("both", "variance", "zncc"))
     args = ap.parse_args()
     w, h = 960, 270
@@ -55,35 +55,43 @@ def main() -> None:
     print(f"cv2 threads: {cv2.getNumThreads()}; {w}×{h}, {args.views} views, "
           f"{args.planes} planes = {n_eval:.3g} evaluations per depth map")
     costs = ("variance", "zncc") if args.cost == "both" else (args.cost,)
+    rates = []
     for cost in costs:
         settings = SweepSettings(n_views=args.views, n_planes=args.planes, cost=cost)
         kwargs = dict(settings=settings, depth_range=(15.0, 80.0))
-        plane_sweep(images[ref], [images[i] for i in others], K, T_view_ref, **kwargs)
-        t = time.perf_counter()
-        for _ in range(args.repeat):
-            dm = plane_sweep(images[ref], [images[i] for i in others], K, T_view_ref, **kwargs)
-        dt = (time.perf_counter() - t) / args.repeat
-        err = np.abs(dm.depth - truth)
-        ok = np.isfinite(err)
-        print(f"plane sweep [{cost:8s}] {dt * 1e3:7.0f} ms/depth map = {1 / dt:5.2f} fps, "
-              f"{n_eval / dt:.3g} evaluations/s  (valid {ok.mean():.0%}, "
-              f"median |Δz| {np.median(err[ok]):.3f} mm)")
+        raw = [images[i] for i in others]
+        dm = plane_sweep(images[ref], raw, K, T_view_ref, **kwargs)
         # As `reconstruct` runs it: each frame's operands made once, shared by every depth
         # map the frame is part of; their cost is printed per frame.
         t = time.perf_counter()
         ops = [sweep_operands(im, cost, settings.window) for im in images]
         dt_prep = (time.perf_counter() - t) / len(images)
-        t = time.perf_counter()
-        for _ in range(args.repeat):
-            dm2 = plane_sweep(images[ref], [ops[i] for i in others], K, T_view_ref,
-                              ref_operands=ops[ref], **kwargs)
-        dt2 = (time.perf_counter() - t) / args.repeat
-        same = np.array_equal(dm.depth, dm2.depth, equal_nan=True)
-        print(f"  operands made once per frame ({dt_prep * 1e3:.1f} ms each): {dt2 * 1e3:7.0f} ms/depth "
-              f"map = {1 / dt2:5.2f} fps, {n_eval / dt2:.3g} evaluations/s, "
-              f"{dt / dt2:.2f}x the above, same depth: {same}")
+        runs = {"from raw images": lambda: plane_sweep(images[ref], raw, K, T_view_ref, **kwargs),
+                "operands made once per frame": lambda: plane_sweep(
+                    images[ref], [ops[i] for i in others], K, T_view_ref,
+                    ref_operands=ops[ref], **kwargs)}
+        times = {name: [] for name in runs}
+        for _ in range(args.repeat):           # interleaved: both see the same machine load
+            for name, run in runs.items():
+                t = time.perf_counter()
+                out = run()
+                times[name].append(time.perf_counter() - t)
+        err = np.abs(dm.depth - truth)
+        ok = np.isfinite(err)
+        same = np.array_equal(dm.depth, out.depth, equal_nan=True)
+        print(f"plane sweep [{cost}] (valid {ok.mean():.0%}, median |Δz| {np.median(err[ok]):.3f} mm; "
+              f"operands {dt_prep * 1e3:.1f} ms per frame; same depth both ways: {same})")
+        for name, dts in times.items():
+            med, best = float(np.median(dts)), min(dts)
+            print(f"  {name:30s} median {med * 1e3:5.0f} ms/depth map = {1 / med:5.2f} fps, "
+                  f"{n_eval / med:.3g} evaluations/s; best of {len(dts)} {best * 1e3:5.0f} ms = "
+                  f"{n_eval / best:.3g}/s")
+        rates.append((cost, n_eval / float(np.median(times["operands made once per frame"]))))
     rate_bm = bench_stereobm(max(5, args.repeat * 5))
     print(f"OpenCV StereoBM (Motorcycle 741×500, 128 disparities): {rate_bm:.3g} evaluations/s")
+    for cost, rate in rates:
+        print(f"  plane sweep [{cost}] as reconstruct runs it, median: {rate / rate_bm:.2f}x StereoBM, "
+              f"{rate / 1e9:.2f}x the 1e9/s target")
 
 
 if __name__ == "__main__":

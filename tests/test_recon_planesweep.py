@@ -13,6 +13,7 @@ from colonmatch.recon.planesweep import (
     SweepSettings,
     coverage_count,
     derotate_view,
+    footprint_spans,
     inverse_depth_planes,
     plane_homography,
     plane_sweep,
@@ -66,7 +67,7 @@ def test_coverage_count_matches_filled_polygons():
         e = np.roll(q, -1, 0) - q
         cross = [e[k, 0] * (y - q[k, 1]) - e[k, 1] * (x - q[k, 0]) for k in range(4)]
         expect += np.all(np.array(cross) >= 0, 0) | np.all(np.array(cross) <= 0, 0)
-    np.testing.assert_array_equal(coverage_count(quads, H, W), expect)
+    np.testing.assert_array_equal(coverage_count(*footprint_spans(quads, H, W), W), expect)
     assert 0 < expect.mean() < len(quads)       # the quads do cross the image
 
 

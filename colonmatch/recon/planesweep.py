@@ -169,44 +169,64 @@ def local_std(image: np.ndarray, window: int) -> np.ndarray:
 
 
 def _view_quads(H_invs: np.ndarray, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
-    """Each view's image (one pixel in from the edge) in reference pixels: (V, 4, 2) and
-    (V,) bool, False where the quad wraps behind the reference camera."""
+    """Each view's image (one pixel in from the edge) in reference pixels: (..., 4, 2) and
+    (...,) bool, False where the quad wraps behind the reference camera (H_invs: (..., 3, 3))."""
     corners = np.array([[1, 1, 1], [w - 2, 1, 1], [w - 2, h - 2, 1], [1, h - 2, 1]], float)
-    p = np.einsum("vij,cj->vci", H_invs, corners)
-    ok = (p[..., 2] > 1e-9).all(axis=1)
+    p = np.einsum("...ij,cj->...ci", H_invs, corners)
+    ok = (p[..., 2] > 1e-9).all(axis=-1)
     with np.errstate(divide="ignore", invalid="ignore"):
         quads = np.clip(p[..., :2] / p[..., 2:], -1e5, 1e5)
     return np.nan_to_num(quads), ok
 
 
-def coverage_count(quads: np.ndarray, h: int, w: int) -> np.ndarray:
-    """(H, W) uint8: how many of the convex (V, 4, 2) quads hold each pixel centre.
+def footprint_spans(quads: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each convex (V, 4, 2) quad's pixel centres per row: (V, H) first and last column,
+    an empty row as (w, w − 1). From the four edges' half-planes."""
+    p = np.asarray(quads, float)
+    e = np.roll(p, -1, axis=1) - p                                       # (V, 4, 2)
+    area = np.sum(p[..., 0] * np.roll(p[..., 1], -1, 1) - np.roll(p[..., 0], -1, 1) * p[..., 1], 1)
+    sgn = np.where(area >= 0, 1.0, -1.0)[:, None, None]
+    y = np.arange(h, dtype=float)[None, None, :]
+    # Inside: sgn · (e_x (y − p_y) − e_y (x − p_x)) >= 0, i.e. a·x + b >= 0 per edge and row.
+    a = np.broadcast_to(-sgn * e[..., 1:2], (len(p), 4, h))
+    b = sgn * (e[..., 0:1] * (y - p[..., 1:2]) + e[..., 1:2] * p[..., 0:1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = -b / a
+    lo = np.max(np.where(a > 0, np.ceil(x - 1e-9), -np.inf), axis=1)          # (V, H)
+    hi = np.min(np.where(a < 0, np.floor(x + 1e-9), np.inf), axis=1)
+    empty = np.any((a == 0) & (b < 0), axis=1)
+    lo = np.clip(lo, 0, w).astype(np.int64)
+    hi = np.clip(hi, -1, w - 1).astype(np.int64)
+    ok = ~empty & (lo <= hi)
+    return np.where(ok, lo, w), np.where(ok, hi, w - 1)
 
-    Each quad's span on each row comes from its four edges' half-planes; the spans go into a
-    per-row difference array whose running sum is the count.
+
+def _runs_image(at: np.ndarray, values: np.ndarray, w: int) -> np.ndarray:
+    """(H, W) uint8 from per-row step positions (H, K), sorted, and the (H, K + 1) values
+    before, between and after them."""
+    h = len(at)
+    runs = np.diff(np.concatenate([np.zeros((h, 1), np.int64), at, np.full((h, 1), w)], 1), axis=1)
+    return np.repeat(values.ravel(), runs.ravel()).reshape(h, w)
+
+
+def coverage_count(lo: np.ndarray, hi: np.ndarray, w: int) -> np.ndarray:
+    """(..., H, W) uint8: how many of the (..., V, H) row spans of :func:`footprint_spans`
+    hold each pixel centre (the leading axes: planes, say).
+
+    On a row the count is a step function, up at each span's start and down after its end:
+    the steps, sorted per row, give its values and run lengths, and one ``np.repeat``
+    writes every image (4x faster than a difference image and its running sum).
     """
-    diff = np.zeros(h * (w + 1), np.int16)
-    if len(quads):
-        p = np.asarray(quads, float)
-        e = np.roll(p, -1, axis=1) - p                                   # (V, 4, 2)
-        area = np.sum(p[..., 0] * np.roll(p[..., 1], -1, 1) - np.roll(p[..., 0], -1, 1) * p[..., 1], 1)
-        sgn = np.where(area >= 0, 1.0, -1.0)[:, None, None]
-        y = np.arange(h, dtype=float)[None, None, :]
-        # Inside: sgn · (e_x (y − p_y) − e_y (x − p_x)) >= 0, i.e. a·x + b >= 0 per edge and row.
-        a = np.broadcast_to(-sgn * e[..., 1:2], (len(p), 4, h))
-        b = sgn * (e[..., 0:1] * (y - p[..., 1:2]) + e[..., 1:2] * p[..., 0:1])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x = -b / a
-        lo = np.max(np.where(a > 0, np.ceil(x - 1e-9), -np.inf), axis=1)      # (V, H)
-        hi = np.min(np.where(a < 0, np.floor(x + 1e-9), np.inf), axis=1)
-        empty = np.any((a == 0) & (b < 0), axis=1)
-        lo = np.clip(lo, 0, w).astype(np.int64)
-        hi = np.clip(hi, -1, w - 1).astype(np.int64)
-        ok = ~empty & (lo <= hi)
-        rows = np.broadcast_to(np.arange(h), lo.shape)[ok]
-        np.add.at(diff, rows * (w + 1) + lo[ok], 1)
-        np.add.at(diff, rows * (w + 1) + hi[ok] + 1, -1)
-    return np.cumsum(diff.reshape(h, w + 1)[:, :w], axis=1, dtype=np.int16).astype(np.uint8)
+    *lead, n_views, h = lo.shape
+    if n_views == 0:
+        return np.zeros((*lead, h, w), np.uint8)
+    at = np.swapaxes(np.concatenate([lo, hi + 1], axis=-2), -1, -2).reshape(-1, 2 * n_views)
+    step = np.broadcast_to(np.repeat(np.array([1, -1], np.int16), n_views), at.shape)
+    order = np.argsort(at, axis=1, kind="stable")
+    at, step = np.take_along_axis(at, order, 1), np.take_along_axis(step, order, 1)
+    values = np.zeros((len(at), at.shape[1] + 1), np.uint8)
+    values[:, 1:] = np.cumsum(step, axis=1)
+    return _runs_image(at, values, w).reshape(*lead, h, w)
 
 
 class _DerotatedView:
@@ -261,13 +281,14 @@ def derotate_view(img: np.ndarray, A: np.ndarray, b: np.ndarray, q: np.ndarray,
 
 
 def _covers(Hs: np.ndarray, w: int, h: int) -> np.ndarray:
-    """(V,) True where every reference pixel lands inside the view (Hs: (V, 3, 3))."""
+    """(...,) True where every reference pixel lands inside the view one pixel in from its
+    edge, within the outline :func:`_view_quads` draws (Hs: (..., 3, 3))."""
     corners = np.array([[0, 0, 1], [w - 1, 0, 1], [0, h - 1, 1], [w - 1, h - 1, 1]], float)
-    p = np.einsum("vij,cj->vci", Hs, corners)
+    p = np.einsum("...ij,cj->...ci", Hs, corners)
     with np.errstate(divide="ignore", invalid="ignore"):
         u, v = p[..., 0] / p[..., 2], p[..., 1] / p[..., 2]
-    inside = (p[..., 2] > 0) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
-    return inside.all(axis=1)
+    inside = (p[..., 2] > 0) & (u >= 1) & (u <= w - 2) & (v >= 1) & (v <= h - 2)
+    return inside.all(axis=-1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -417,6 +438,49 @@ def _sweep_run(plane_cost: _PlaneCost, start: int, stop: int, callback) -> _MinT
     return tracker
 
 
+@dataclasses.dataclass(frozen=True)
+class _PlaneGeometry:
+    """Planes first..first+P-1: their homographies and the views' footprints on the reference.
+
+    Attributes:
+        Hs: (P, V, 3, 3) reference pixel → view pixel.
+        covers: (P, V) the view holds every reference pixel (one pixel in from its edge).
+        quad_ok: (P, V) the view's outline in the reference does not wrap behind it.
+        quads16: (P, V, 4, 2) int32 that outline, in 1/16 pixels (for ``fillConvexPoly``).
+        counts: (P, H, W) uint8 for the zncc cost: the views that see each pixel, the
+            reference and the views whose outline wraps excluded; None for the variance.
+    """
+
+    first: int
+    Hs: np.ndarray
+    covers: np.ndarray
+    quad_ok: np.ndarray
+    quads16: np.ndarray
+    counts: np.ndarray | None
+
+
+# Planes whose geometry is made at once: whole-array numpy work (which releases the GIL to
+# the other sweep thread) instead of some thirty small calls per plane (which hold it).
+_GEOMETRY_PLANES = 16
+
+
+def _plane_geometry(A: np.ndarray, B: np.ndarray, depths: np.ndarray, first: int, w: int,
+                    h: int, *, count: bool) -> _PlaneGeometry:
+    """The geometry of planes ``first..`` (A, B: (V, 3, 3), H(d) = A + B / d)."""
+    Hs = A[None] + B[None] / depths[:, None, None, None]                 # (P, V, 3, 3)
+    covers = _covers(Hs, w, h)
+    quads, quad_ok = _view_quads(np.linalg.inv(Hs), w, h)
+    counts = None
+    if count:
+        lo, hi = footprint_spans(quads.reshape(-1, 4, 2), h, w)
+        partial = (~covers & quad_ok).reshape(-1, 1)
+        lo, hi = np.where(partial, lo, w), np.where(partial, hi, w - 1)
+        counts = coverage_count(lo.reshape(*covers.shape, h), hi.reshape(*covers.shape, h), w)
+        counts += (1 + covers.sum(axis=1)).astype(np.uint8)[:, None, None]
+    return _PlaneGeometry(first, Hs, covers, quad_ok, np.rint(quads * 16).astype(np.int32),
+                          counts)
+
+
 class _PlaneCost:
     """The aggregated cost of one plane, ``(p, cost_out, count_out)``; its buffers are its
     own, so that each thread works on a :meth:`copy`."""
@@ -439,6 +503,7 @@ class _PlaneCost:
         Kt = T_view_ref[:, :3, 3] @ K.T                                  # (V, 3) K t
         self.A = np.einsum("ij,vjk,kl->vil", K, T_view_ref[:, :3, :3], K_inv)
         self.B = np.einsum("vi,l->vil", Kt, K_inv[2])
+        self.geometry: _PlaneGeometry | None = None
         self.derot = [derotate_view(img, A_v, b, 1.0 / self.depths, (w, h), self.zero)
                       for img, A_v, b in zip(self.prep, self.A, Kt, strict=True)]
         self._buffers()
@@ -454,18 +519,27 @@ class _PlaneCost:
         """Shares the prepared views; has buffers of its own."""
         other = copy.copy(self)
         other._buffers()
+        other.geometry = None
         return other
+
+    def _geometry_of(self, p: int) -> tuple[_PlaneGeometry, int]:
+        g = self.geometry
+        if g is None or not g.first <= p < g.first + len(g.Hs):
+            h, w = self.shape
+            planes = slice(p, p + _GEOMETRY_PLANES)
+            g = self.geometry = _plane_geometry(self.A, self.B, self.depths[planes], p, w, h,
+                                                count=self.cost == "zncc")
+        return g, p - g.first
 
     def __call__(self, p: int, c_out: np.ndarray, N: np.ndarray) -> None:
         S, Q, Nf = self.S, self.Q, self.Nf
-        Hs = self.A + self.B / self.depths[p]
         if self.cost == "zncc":
             S.fill(0.0)
         else:
             # The reference is view 0 of eq. 1: it starts the sums.
             np.copyto(S, self.ref_img)
             np.copyto(Q, self.ref_sq)
-        self._view_sums(p, Hs, N)
+        self._view_sums(p, N)
         np.copyto(Nf, N)
         win = (self.window, self.window)
         if self.cost == "zncc":
@@ -484,11 +558,12 @@ class _PlaneCost:
             cv2.subtract(Q, S, dst=Q)
             cv2.boxFilter(Q, -1, win, dst=c_out, normalize=True, borderType=cv2.BORDER_REFLECT)
 
-    def _view_sums(self, p: int, Hs: np.ndarray, N: np.ndarray) -> None:
+    def _view_sums(self, p: int, N: np.ndarray) -> None:
         """Add the views' warps on plane p to S (and Q); N gets the views that see each pixel."""
         h, w = self.shape
         S, Q, warped, quad_mask = self.S, self.Q, self.warped, self.quad_mask
-        H_invs = np.linalg.inv(Hs)
+        g, i = self._geometry_of(p)
+        Hs, covers, quad_ok, quads16 = g.Hs[i], g.covers[i], g.quad_ok[i], g.quads16[i]
         # ZNCC sums every view over the whole image: outside its footprint a view reads the
         # quantised zero, which adds nothing, and a sample on the footprint's rim, blended
         # with it, only weakens that view's correlation there. The count of views that see
@@ -496,14 +571,10 @@ class _PlaneCost:
         # The variance cannot take that: an uncounted rim sample makes it negative, a false
         # best plane; it sums each partial view under its exact footprint mask.
         masked = self.cost != "zncc"
-        covers = _covers(Hs, w, h)
-        quads, quad_ok = _view_quads(H_invs, w, h)
-        quads16 = np.rint(quads * 16).astype(np.int32)
         if masked:
-            N.fill(0)
+            np.copyto(N, 1 + int(np.count_nonzero(covers)))
         else:
-            np.copyto(N, coverage_count(quads[~covers & quad_ok], h, w))
-        n_full = 1 + int(np.count_nonzero(covers))
+            np.copyto(N, g.counts[i])
         for v, (img, H) in enumerate(zip(self.prep, Hs, strict=True)):
             if self.derot[v] is not None:
                 self.derot[v].warp(p, warped)
@@ -524,7 +595,6 @@ class _PlaneCost:
             cv2.accumulate(warped, S, mask=mask)
             if masked:
                 cv2.accumulateSquare(warped, Q, mask=mask)
-        cv2.add(N, n_full, dst=N)
         if not masked:    # every view read the quantised zero where it does not see
             cv2.subtract(S, float(ZNCC_ZERO * len(self.prep)), dst=S)
 
