@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -68,3 +69,34 @@ def test_bundle_adjustment_removes_pose_noise():
     assert np.abs(T1[2:, :3, 3] - T_gt[2:, :3, 3]).max() < 0.1  # from up to 0.5
     # From ≈ 0.48 mm to the triangulation noise (z²/(f·b)·0.1 px ≈ 0.15 mm).
     assert np.median(np.linalg.norm(X1 - X, axis=1)) < 0.2
+
+
+def test_klt_follows_the_texture_not_the_moving_light():
+    """The scope's light moves with the camera: a shading that stays put in the image while
+    the wall moves. On gray levels it drags KLT; on the locally normalised images it does not."""
+    from colonmatch.recon.frames import Frames
+    from colonmatch.recon.synthetic import random_texture
+    from colonmatch.recon.tracking import klt_tracks
+
+    tex = random_texture((H + 40, W + 40), seed=3, blur_px=1.5).astype(np.float32)
+    shift = np.array([2.6, -1.3])                            # texture motion, pixels
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    frames = []
+    for k, (dx, dy) in enumerate([(0.0, 0.0), shift]):
+        M = np.array([[1.0, 0, 20 - dx], [0, 1.0, 20 - dy]])     # dst(x) = tex(x + 20 − d)
+        img = cv2.warpAffine(tex, M, (W, H), flags=cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP)
+        # Light spot off-centre, brighter and closer in the second frame (the tip advanced).
+        spot = np.exp(-((xx - 0.35 * W) ** 2 + (yy - 0.45 * H) ** 2) / (2 * (0.3 * W) ** 2))
+        shading = 0.45 + (0.55 + 0.35 * k) * spot
+        frames.append(np.clip(img * shading, 0, 255).astype(np.uint8))
+    fr = Frames(gray=np.stack(frames), specular=np.zeros((2, H, W), bool), intrinsics=KI,
+                source="synthetic")
+    errors = {}
+    for sigma in (0.0, 5.0):
+        (ids0, p0), (ids1, p1) = klt_tracks(fr, TrackingSettings(max_features=300,
+                                                                 normalise_px=sigma))
+        common, i0, i1 = np.intersect1d(ids0, ids1, return_indices=True)
+        assert len(common) > 100
+        errors[sigma] = np.median(np.linalg.norm(p1[i1] - p0[i0] - shift, axis=1))
+    assert errors[5.0] < 0.1
+    assert errors[0.0] > 2 * errors[5.0]

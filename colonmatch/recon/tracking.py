@@ -29,6 +29,10 @@ class TrackingSettings:
         max_reproj_px: reprojection error above which a point or observation is dropped.
         ba_window: frames in the windowed bundle adjustment; ba_every: run it every n frames.
         global_ba: one full bundle adjustment at the end.
+        normalise_px: KLT runs on images normalised by their local mean and deviation
+            (Gaussian window of this sigma, pixels; 0 = on the gray levels). The light moves
+            with the scope, so shading changes between frames; on the gray levels it pulls
+            KLT along with the motion (see :func:`normalise_for_klt`).
     """
 
     max_features: int = 800
@@ -40,6 +44,7 @@ class TrackingSettings:
     ba_window: int = 10
     ba_every: int = 5
     global_ba: bool = True
+    normalise_px: float = 5.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,18 +75,36 @@ def _detect(gray: np.ndarray, avoid: np.ndarray, existing: np.ndarray, n: int,
     return np.zeros((0, 2), np.float32) if pts is None else pts.reshape(-1, 2)
 
 
+def normalise_for_klt(gray: np.ndarray, sigma_px: float) -> np.ndarray:
+    """(I − μ) / sqrt(σ² + 4) over a Gaussian window, as uint8 (±3.2 deviations).
+
+    Shading from the scope's own light changes between frames with the distance and angle
+    to the wall; KLT on gray levels takes part of that change for motion. On the suite's
+    phantoms, against tracks predicted from the true depth and poses, the gray-level KLT
+    of one frame step was off by a median 0.5-0.7 px with a bias along the motion; on these
+    images 0.3-0.5 px without bias, as on renders of the bare texture without any light.
+    """
+    if sigma_px <= 0:
+        return gray
+    f = gray.astype(np.float32)
+    mu = cv2.GaussianBlur(f, (0, 0), sigma_px)
+    var = cv2.GaussianBlur((f - mu) ** 2, (0, 0), sigma_px)
+    return np.clip((f - mu) / np.sqrt(var + 4.0) * 40.0 + 128.0, 0, 255).astype(np.uint8)
+
+
 def klt_tracks(frames: Frames, settings: TrackingSettings) -> list[tuple[np.ndarray, np.ndarray]]:
     """Per frame, (track ids (n,), pixel positions (n, 2)) of the KLT tracks alive in it."""
     lk = dict(winSize=(21, 21), maxLevel=3,
               criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
     h, w = frames.gray.shape[1:]
-    pts = _detect(frames.gray[0], frames.specular[0], np.zeros((0, 2)), settings.max_features,
+    images = [normalise_for_klt(g, settings.normalise_px) for g in frames.gray]
+    pts = _detect(images[0], frames.specular[0], np.zeros((0, 2)), settings.max_features,
                   settings.min_distance_px)
     ids = np.arange(len(pts))
     next_id = len(pts)
     out = [(ids, pts)]
     for i in range(1, len(frames)):
-        prev, cur = frames.gray[i - 1], frames.gray[i]
+        prev, cur = images[i - 1], images[i]
         if len(pts):
             p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, pts.reshape(-1, 1, 2), None, **lk)
             p0b, st2, _ = cv2.calcOpticalFlowPyrLK(cur, prev, p1, None, **lk)
