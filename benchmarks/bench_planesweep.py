@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from functools import partial
 
 import cv2
 import numpy as np
@@ -66,9 +67,9 @@ def main() -> None:
         t = time.perf_counter()
         ops = [sweep_operands(im, cost, settings.window) for im in images]
         dt_prep = (time.perf_counter() - t) / len(images)
-        runs = {"from raw images": lambda: plane_sweep(images[ref], raw, K, T_view_ref, **kwargs),
-                "operands made once per frame": lambda: plane_sweep(
-                    images[ref], [ops[i] for i in others], K, T_view_ref,
+        runs = {"from raw images": partial(plane_sweep, images[ref], raw, K, T_view_ref, **kwargs),
+                "operands made once per frame": partial(
+                    plane_sweep, images[ref], [ops[i] for i in others], K, T_view_ref,
                     ref_operands=ops[ref], **kwargs)}
         times = {name: [] for name in runs}
         for _ in range(args.repeat):           # interleaved: both see the same machine load

@@ -467,8 +467,17 @@ def estimate_depth_range(frames: Frames, T_world_cam: np.ndarray, refs: list[int
                 ok = ang > 0.5
                 pts.append(X[ok])
         points_world = np.concatenate(pts) if pts else np.zeros((0, 3))
-    z = np.concatenate([(points_world @ T_cw[r][:3, :3].T + T_cw[r][:3, 3])[:, 2] for r in refs])
-    z = z[np.isfinite(z) & (z > 0)]
+    # Per reference, only the points it sees: a tracked map also holds points the camera has
+    # passed, just in front of a later camera's plane but outside its image, which would
+    # pull the near end of the range (on the paper phantom to a 30th of the far end).
+    h, w = frames.gray.shape[1:]
+    zs = []
+    for r in refs:
+        uv, z_r = _project(K, T_cw[r], points_world)
+        seen = (z_r > 0) & np.all((uv >= 0) & (uv <= [w - 1, h - 1]), axis=1)
+        zs.append(z_r[seen])
+    z = np.concatenate(zs)
+    z = z[np.isfinite(z)]
     if len(z) < 10:
         raise InputError(frames.source, "cannot estimate the depth range: too few triangulated "
                          "points (no parallax?); pass --depth-range MIN MAX")
