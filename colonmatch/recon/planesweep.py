@@ -374,7 +374,7 @@ def sweep(ref: np.ndarray | Operands, views: Sequence[np.ndarray | Operands], K:
         threads: the planes are split into this many runs of neighbouring planes, swept on
             as many threads with OpenCV's own threading off, and their minima merged. One
             thread per core beats OpenCV's per-call threading, which leaves the numpy steps
-            between its calls on one core (2 cores: 1.3x).
+            between its calls on one core (2 cores: 1.5x).
     """
     def operands(img):
         return img if isinstance(img, Operands) else sweep_operands(img, cost, window)
@@ -448,7 +448,8 @@ class _PlaneGeometry:
         quad_ok: (P, V) the view's outline in the reference does not wrap behind it.
         quads16: (P, V, 4, 2) int32 that outline, in 1/16 pixels (for ``fillConvexPoly``).
         counts: (P, H, W) uint8 for the zncc cost: the views that see each pixel, the
-            reference and the views whose outline wraps excluded; None for the variance.
+            reference included; the views whose outline wraps are left out (the sweep adds
+            their warped masks). None for the variance.
     """
 
     first: int
