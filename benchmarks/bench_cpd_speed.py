@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 def load_case(args):
     """(patches, surface, wall, polyp patch index, center, normal)."""
     if args.synthetic:
-        from colonmatch.scoring.synthetic import extract_patches, synthetic_colon
+        from data_tools.synthetic.colon import extract_patches, synthetic_colon
 
         col = synthetic_colon(0, n_polyps=3)
         ps = extract_patches(col, radius_mm=args.radius)
@@ -51,10 +51,11 @@ def main() -> None:
 
     from colonmatch.registration.cpd import cpd_rigid
     from colonmatch.registration.init import viewing_direction
-    from colonmatch.registration.methods import Problem, Settings, coarse_all
+    from colonmatch.registration.methods import Problem, coarse_all
     from colonmatch.registration.pycpd_ref import pycpd_rigid
+    from colonmatch.registration.settings import ScoreSettings
     from colonmatch.scoring import score
-    from colonmatch.scoring.synthetic import cut_oc_view
+    from data_tools.synthetic.colon import cut_oc_view
 
     ps, colon, wall, pidx, center, normal = load_case(args)
     view = cut_oc_view(wall, center, normal, seed=7, radius_mm=ps.radius_mm,
@@ -64,7 +65,7 @@ def main() -> None:
           f"load average {os.getloadavg()[0]:.1f}")
 
     # The method as shipped: multi-start, coarse-to-fine, pruned, 2 workers.
-    s = Settings(progress=False)
+    s = ScoreSettings(progress=False)
     c0, t0 = time.process_time(), time.perf_counter()
     fast = score(view.points, ps, methods=("cpd",), normals=view.normals, settings=s)["cpd"]
     t_fast, c_fast = time.perf_counter() - t0, time.process_time() - c0

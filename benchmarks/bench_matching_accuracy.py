@@ -56,7 +56,7 @@ def phantom_cases(work: Path, radius_mm: float, n_clouds: int, views_per_polyp: 
 
 
 def synthetic_cases(radius_mm: float, n_clouds: int, views_per_polyp: int):
-    from colonmatch.scoring.synthetic import extract_patches, synthetic_colon
+    from data_tools.synthetic.colon import extract_patches, synthetic_colon
 
     seed, made = 0, 0
     while made < n_clouds:
@@ -85,12 +85,12 @@ def main() -> None:
                     help="override a setting, e.g. matcher.icp_scale=False (an ablation)")
     args = ap.parse_args()
 
-    from colonmatch.registration.methods import Settings
+    from colonmatch.registration.settings import ScoreSettings
     from colonmatch.scoring import score
-    from colonmatch.scoring.synthetic import cut_oc_view
+    from data_tools.synthetic.colon import cut_oc_view
 
     methods = tuple(args.methods.split(","))
-    settings = Settings(progress=False)
+    settings = ScoreSettings(progress=False)
     for kv in args.set:
         import ast
         import dataclasses

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from colonmatch.recon.planesweep import SweepSettings, plane_sweep, sweep_operands
-from colonmatch.recon.synthetic import plane_scene, sideways_poses
+from data_tools.synthetic.scenes import plane_scene, sideways_poses
 
 
 def bench_stereobm(repeat: int) -> float:

@@ -18,8 +18,8 @@ from colonmatch.recon.frames import (
     processed_intrinsics,
     read_raw_frames,
 )
-from colonmatch.recon.synthetic import bumpy_scene
 from colonmatch.transforms import look_at
+from data_tools.synthetic.scenes import bumpy_scene
 
 T0 = look_at(np.zeros(3), np.array([0.0, 0.0, 30.0]), np.array([0.0, -1.0, 0.0]))
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from colonmatch.recon.fusion import FusionSettings, consistency_counts, fuse_depth_maps
-from colonmatch.recon.synthetic import plane_scene, sideways_poses
+from data_tools.synthetic.scenes import plane_scene, sideways_poses
 
 W, H = 120, 80
 K = np.array([[90.0, 0, (W - 1) / 2], [0, 90.0, (H - 1) / 2], [0, 0, 1]])

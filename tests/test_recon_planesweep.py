@@ -20,8 +20,8 @@ from colonmatch.recon.planesweep import (
     sweep,
     sweep_operands,
 )
-from colonmatch.recon.synthetic import bumpy_scene, plane_scene, sideways_poses
 from colonmatch.transforms import look_at
+from data_tools.synthetic.scenes import bumpy_scene, plane_scene, sideways_poses
 
 W, H = 160, 96
 K = np.array([[100.0, 0, (W - 1) / 2], [0, 100.0, (H - 1) / 2], [0, 0, 1]])

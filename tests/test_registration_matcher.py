@@ -15,8 +15,8 @@ from colonmatch.registration.matcher import (
     surface_icp,
 )
 from colonmatch.registration.surface import Surface
-from colonmatch.scoring.synthetic import cut_oc_view, extract_patches, synthetic_colon
 from colonmatch.transforms import apply_T
+from data_tools.synthetic.colon import cut_oc_view, extract_patches, synthetic_colon
 
 
 @pytest.fixture(scope="module")

@@ -52,7 +52,7 @@ def test_score_command_end_to_end(tmp_path):
     import open3d as o3d
 
     from colonmatch.ctc import PatchSet, write_patches
-    from colonmatch.scoring.synthetic import cut_oc_view, extract_patches, synthetic_colon
+    from data_tools.synthetic.colon import cut_oc_view, extract_patches, synthetic_colon
 
     colon = synthetic_colon(3, length_mm=110.0, n_polyps=2)
     sp = extract_patches(colon, n_patches=30, radius_mm=15.0)

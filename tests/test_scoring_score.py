@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 
 from colonmatch.errors import InputError
-from colonmatch.registration.methods import METHOD_NAMES, Settings, get_method
+from colonmatch.registration.methods import METHOD_NAMES, get_method
+from colonmatch.registration.settings import ScoreSettings
 from colonmatch.scoring import score
 from colonmatch.scoring.score import validate_cloud, write_table
-from colonmatch.scoring.synthetic import cut_oc_view, extract_patches, synthetic_colon
+from data_tools.synthetic.colon import cut_oc_view, extract_patches, synthetic_colon
 
-FAST = Settings(progress=False)
+FAST = ScoreSettings(progress=False)
 
 
 @pytest.fixture(scope="module")

@@ -89,8 +89,8 @@ def _wait(predicate, timeout_s: float, what: str, step_s: float = 0.3):
 
 
 def test_review_in_browser(browser, tmp_path):
+    from data_tools.synthetic.result_dir import make_result_dir
     from viewer.app import serve
-    from viewer.synthetic import make_result_dir
 
     res = make_result_dir(tmp_path / "result", n_patches=40)
     app = serve(res.root, port=0, block=False)
@@ -164,8 +164,8 @@ def test_review_in_browser(browser, tmp_path):
 @pytest.mark.slow
 def test_open_time_200k_vertices_370_patches(browser, tmp_path):
     """The issue's budget: a 370-patch result on a 200k-vertex mesh opens in under 5 s."""
+    from data_tools.synthetic.result_dir import make_result_dir
     from viewer.app import serve
-    from viewer.synthetic import make_result_dir
 
     res = make_result_dir(tmp_path / "big", n_patches=370, n_theta=400, n_len=500)
     assert res.n_vertices == 200_000

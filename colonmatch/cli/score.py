@@ -24,15 +24,10 @@ def score_command(
 ) -> None:
     """Register CLOUD to every CTC patch with each method; write scores.csv, transforms.npz,
     summary.json."""
-    import dataclasses
-
-    from colonmatch.registration.methods import Settings
+    from colonmatch.registration.settings import ScoreSettings, resolve_score_settings
     from colonmatch.scoring import DEFAULT_METHODS, score_to_dir
 
-    s = Settings(seed=seed, workers=workers)
-    if metric:
-        s = dataclasses.replace(s, init=dataclasses.replace(s.init, scale=False),
-                                cpd=dataclasses.replace(s.cpd, scale=False))
+    s = resolve_score_settings(ScoreSettings(seed=seed, workers=workers), metric=metric)
     table = score_to_dir(cloud, ctc_dir, out, methods=tuple(method or DEFAULT_METHODS),
                          overwrite=overwrite, settings=s)
     for name, summ in table.summary().items():

@@ -17,40 +17,23 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from colonmatch.errors import InputError
-from colonmatch.registration.cpd import CPDSettings
 from colonmatch.registration.cpd_search import (
     Coarse,
-    SearchSettings,
     coarse_stage,
     refine_stage,
     select_for_refinement,
 )
-from colonmatch.registration.icp import ICPSettings, icp
-from colonmatch.registration.init import InitSettings, initial_transforms, lateral_extent
+from colonmatch.registration.icp import icp
+from colonmatch.registration.init import initial_transforms, lateral_extent
 from colonmatch.registration.matcher import (
-    MatcherSettings,
     PatchView,
     local_search,
     surface_cost,
     surface_icp,
 )
 from colonmatch.registration.result import RegistrationResult
+from colonmatch.registration.settings import ScoreSettings
 from colonmatch.registration.surface import Surface
-
-
-@dataclasses.dataclass(frozen=True)
-class Settings:
-    """All tuning, one place; saved with every score folder."""
-
-    cpd: CPDSettings = CPDSettings()
-    search: SearchSettings = SearchSettings()
-    init: InitSettings = InitSettings()
-    icp: ICPSettings = ICPSettings()
-    matcher: MatcherSettings = MatcherSettings()
-    inlier_mm: float = 2.0          # fitness of CPD: share of points with a patch point nearer
-    seed: int = 0
-    workers: int = 2
-    progress: bool = True
 
 
 @dataclasses.dataclass
@@ -61,7 +44,7 @@ class Problem:
     source_dir: np.ndarray           # (3,) viewing direction
     patches: object                  # PatchSet-like
     surface: Surface
-    settings: Settings
+    settings: ScoreSettings
     starts: list[np.ndarray] = dataclasses.field(default_factory=list)
     cache: dict = dataclasses.field(default_factory=dict)
     faces_camera: bool = False       # source_dir from normals oriented to the camera (signed)
@@ -89,7 +72,7 @@ class Problem:
         return int(np.random.SeedSequence([self.settings.seed, i]).generate_state(1)[0])
 
 
-def parallel_map(fn: Callable, items: Sequence, *, settings: Settings, desc: str) -> list:
+def parallel_map(fn: Callable, items: Sequence, *, settings: ScoreSettings, desc: str) -> list:
     """[fn(x) for x in items] on ``settings.workers`` threads, with a progress bar."""
     from threadpoolctl import threadpool_limits
     from tqdm import tqdm

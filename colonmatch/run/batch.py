@@ -44,10 +44,10 @@ def _run_one(job: BatchJob, methods: tuple[str, ...]) -> dict:
     from colonmatch.run.pipeline import run_case
 
     try:
-        from colonmatch.registration.methods import Settings
+        from colonmatch.registration.settings import ScoreSettings
 
         # One batch progress bar, not one per patch loop of every worker.
-        settings = RunSettings(poses=job.poses, methods=methods, score=Settings(progress=False))
+        settings = RunSettings(poses=job.poses, methods=methods, score=ScoreSettings(progress=False))
         run_case(job.case, job.out, settings=settings, echo=lambda *_: None)
         return {"case": str(job.case), "poses": job.poses, "status": "ok"}
     except InputError as exc:
@@ -59,11 +59,11 @@ def _run_one(job: BatchJob, methods: tuple[str, ...]) -> dict:
 
 def _rescore_one(job: BatchJob, methods: tuple[str, ...]) -> dict:
     """Rescore ``methods`` in one finished folder on a worker; failures come back as status."""
-    from colonmatch.registration.methods import Settings
+    from colonmatch.registration.settings import ScoreSettings
     from colonmatch.run.rescore import rescore_result
 
     try:
-        rescore_result(job.out, methods, settings=RunSettings(score=Settings(progress=False)))
+        rescore_result(job.out, methods, settings=RunSettings(score=ScoreSettings(progress=False)))
         return {"case": str(job.case), "poses": job.poses, "status": "ok"}
     except Exception as exc:  # one bad folder must not stop the batch
         return {"case": str(job.case), "poses": job.poses, "status": f"rescore failed: {exc!r}"}

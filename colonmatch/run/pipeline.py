@@ -15,7 +15,7 @@ from colonmatch.ctc import CTCSettings
 from colonmatch.io.atomic import atomic_dir
 from colonmatch.recon import ReconSettings, SweepSettings
 from colonmatch.recon.roi import ROISettings
-from colonmatch.registration.methods import Settings as ScoreSettings
+from colonmatch.registration.settings import ScoreSettings, resolve_score_settings
 from colonmatch.run.case import find_case
 
 RUN_METHODS = ("matcher", "cpd", "icp-point", "icp-plane", "gicp")
@@ -45,13 +45,6 @@ class RunResult:
     timings_s: dict
     summary: dict                       # score summary per method
     report_md: Path
-
-
-def fixed_scale(score: ScoreSettings) -> ScoreSettings:
-    """The scoring settings with scale 1 kept by every method (a metric reconstruction)."""
-    r = dataclasses.replace
-    return r(score, cpd=r(score.cpd, scale=False), init=r(score.init, scale=False),
-             matcher=r(score.matcher, icp_scale=False), icp=r(score.icp, scale=False))
 
 
 def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings = RunSettings(),
@@ -103,7 +96,7 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
              "camera_distance": roi.camera_distance, "n_points": roi.n_points}, indent=2) + "\n")
         echo(f"      OC view around the fixated point: {roi.n_points} points within {roi.radius:.3g}")
         # 3. Scoring: every method against every patch.
-        score_settings = fixed_scale(settings.score) if metric else settings.score
+        score_settings = resolve_score_settings(settings.score, metric=metric)
         echo(f"[3/4] scoring {len(ctc.patches)} patches with {', '.join(settings.methods)} "
              f"({'scale fixed: metric poses' if metric else 'scale estimated: tracked poses'})")
         t = time.perf_counter()

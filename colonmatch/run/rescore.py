@@ -21,12 +21,13 @@ import numpy as np
 
 from colonmatch.errors import InputError
 from colonmatch.io.atomic import atomic_path
-from colonmatch.run.pipeline import RunSettings, fixed_scale
+from colonmatch.registration.settings import resolve_score_settings
+from colonmatch.run.pipeline import RunSettings
 
 
 def method_fingerprint(settings: RunSettings, method: str, metric: bool) -> str:
     """What a rescore of ``method`` depends on: the scoring settings as run (JSON)."""
-    score = fixed_scale(settings.score) if metric else settings.score
+    score = resolve_score_settings(settings.score, metric=metric)
     score = dataclasses.replace(score, progress=False, workers=1)   # how, not what
     return json.dumps({"method": method, "score": dataclasses.asdict(score)}, sort_keys=True,
                       default=str)
@@ -64,7 +65,7 @@ def rescore_result(result_dir: str | Path, methods: Sequence[str], *,
     mesh = o3d.io.read_triangle_mesh(str(res / "ctc" / "colon.ply"))
     P, nrm = validate_cloud(o3d.io.read_point_cloud(str(res / "recon" / "cloud_roi.ply")),
                             source=str(res / "recon" / "cloud_roi.ply"))
-    score_settings = fixed_scale(settings.score) if metric else settings.score
+    score_settings = resolve_score_settings(settings.score, metric=metric)
     table = score(P, patches, methods=todo, surface=mesh, normals=nrm,
                   settings=dataclasses.replace(score_settings, progress=False))
 

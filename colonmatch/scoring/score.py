@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from colonmatch.errors import InputError
-from colonmatch.registration.methods import Problem, Settings, get_method
+from colonmatch.registration.methods import Problem, get_method
 from colonmatch.registration.result import RegistrationResult
+from colonmatch.registration.settings import ScoreSettings
 
 DEFAULT_METHODS = ("matcher", "cpd")
 
@@ -53,7 +54,7 @@ class ScoreTable:
     centers_mm: np.ndarray
     labels: np.ndarray
     polyp_ids: np.ndarray
-    settings: Settings
+    settings: ScoreSettings
 
     def __getitem__(self, method: str) -> MethodScores:
         for m in self.methods:
@@ -153,7 +154,7 @@ def validate_patches(patches, *, source: str = "patches") -> None:
 
 
 def score(cloud, patches, *, methods: Sequence[str] = DEFAULT_METHODS, surface=None,
-          normals: np.ndarray | None = None, settings: Settings = Settings()) -> ScoreTable:
+          normals: np.ndarray | None = None, settings: ScoreSettings = ScoreSettings()) -> ScoreTable:
     """Register ``cloud`` to every patch with every method.
 
     Args:
@@ -203,7 +204,7 @@ def write_table(table: ScoreTable, out: Path) -> None:
 
 def score_to_dir(cloud_path: str | Path, ctc_dir: str | Path, out_dir: str | Path, *,
                  methods: Sequence[str] = DEFAULT_METHODS, overwrite: bool = False,
-                 settings: Settings = Settings()) -> ScoreTable:
+                 settings: ScoreSettings = ScoreSettings()) -> ScoreTable:
     """`colonmatch score`: read the cloud and the CTC folder, score, write ``out_dir``."""
     import open3d as o3d
 

@@ -1,0 +1,47 @@
+"""The scoring settings (every method's knobs in one frozen dataclass) and the scale rule.
+
+:func:`resolve_score_settings` is the one place that turns "the OC cloud is metric" into
+settings: ``run``, ``score``, ``rescore`` and ``batch`` all go through it, so that "scale
+fixed" means scale 1 for every method and every patch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from colonmatch.registration.cpd import CPDSettings
+from colonmatch.registration.cpd_search import SearchSettings
+from colonmatch.registration.icp import ICPSettings
+from colonmatch.registration.init import InitSettings
+from colonmatch.registration.matcher import MatcherSettings
+
+
+@dataclasses.dataclass(frozen=True)
+class ScoreSettings:
+    """All tuning of the scoring stage, one place; saved with every score folder."""
+
+    cpd: CPDSettings = CPDSettings()
+    search: SearchSettings = SearchSettings()
+    init: InitSettings = InitSettings()
+    icp: ICPSettings = ICPSettings()
+    matcher: MatcherSettings = MatcherSettings()
+    inlier_mm: float = 2.0          # fitness of CPD: share of points with a patch point nearer
+    seed: int = 0
+    workers: int = 2
+    progress: bool = True
+
+
+def resolve_score_settings(settings: ScoreSettings = ScoreSettings(), *,
+                           metric: bool) -> ScoreSettings:
+    """``settings`` as run on a cloud that is metric (in mm: given poses) or not (tracked).
+
+    Metric: no method changes scale. The multi-start keeps scale 1, CPD and every ICP solve
+    for a rotation and translation only, and the matcher's local search takes no scale steps.
+    Not metric: ``settings`` as given (each method estimates the scale).
+    """
+    if not metric:
+        return settings
+    r = dataclasses.replace
+    return r(settings, cpd=r(settings.cpd, scale=False), init=r(settings.init, scale=False),
+             icp=r(settings.icp, scale=False),
+             matcher=r(settings.matcher, icp_scale=False, shift_scales=()))
