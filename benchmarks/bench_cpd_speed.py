@@ -51,7 +51,7 @@ def main() -> None:
 
     from colonmatch.registration.cpd import cpd_rigid
     from colonmatch.registration.init import viewing_direction
-    from colonmatch.registration.methods import Problem, coarse_all
+    from colonmatch.registration.problem import Problem
     from colonmatch.registration.pycpd_ref import pycpd_rigid
     from colonmatch.registration.settings import ScoreSettings
     from colonmatch.scoring import score
@@ -84,7 +84,7 @@ def main() -> None:
 
     # pycpd on a subset, from the same start our refinement carries on (best coarse start).
     problem = Problem(view.points, viewing_direction(view.points, view.normals), ps, None, s)
-    coarse, _ = coarse_all(problem)
+    coarse = problem.coarse.results
     rng = np.random.default_rng(0)
     subset = list(dict.fromkeys([pidx, wf, *np.flatnonzero(ps.polyp_ids >= 0).tolist(),
                                  *rng.choice(len(ps), args.subset, replace=False).tolist()]))

@@ -4,8 +4,11 @@ Every command has a Python twin here, imported lazily so that ``import colonmatc
 
 - :func:`extract_ctc` (``colonmatch ctc``): CT → wall mesh and labelled patches.
 - :func:`reconstruct` (``colonmatch reconstruct``): OC frames → fused point cloud.
+- :func:`crop_to_dir` (``colonmatch crop``): the fused cloud → the OC view around the polyp.
 - :func:`score` / :func:`score_to_dir` (``colonmatch score``): σ of every patch and method.
-- :func:`run_case` (``colonmatch run``), :func:`run_batch` (``colonmatch batch``).
+- :func:`run_case` (``colonmatch run``), :func:`run_demo` (``colonmatch demo``),
+  :func:`run_batch` (``colonmatch batch``).
+- :func:`load_score_dir`, :func:`load_summary` read a score folder back.
 - :func:`load_patches`, :func:`read_ct`, :func:`read_tum`, :func:`read_intrinsics`.
 """
 
@@ -18,8 +21,13 @@ __version__ = "0.1.0"
 _EXPORTS = {
     "extract_ctc": "colonmatch.ctc", "load_patches": "colonmatch.ctc", "CTCSettings": "colonmatch.ctc",
     "reconstruct": "colonmatch.recon", "ReconSettings": "colonmatch.recon",
+    "crop_to_dir": "colonmatch.recon.crop", "crop_view": "colonmatch.recon.crop",
+    "CropSettings": "colonmatch.recon.crop",
     "score": "colonmatch.scoring", "score_to_dir": "colonmatch.scoring",
-    "run_case": "colonmatch.run", "RunSettings": "colonmatch.run",
+    "load_score_dir": "colonmatch.scoring", "load_summary": "colonmatch.scoring",
+    "ScoreSettings": "colonmatch.registration.settings",
+    "resolve_score_settings": "colonmatch.registration.settings",
+    "run_case": "colonmatch.run", "RunSettings": "colonmatch.run", "run_demo": "colonmatch.run.demo",
     "run_batch": "colonmatch.run.batch",
     "read_ct": "colonmatch.io.ct", "read_tum": "colonmatch.io", "write_tum": "colonmatch.io",
     "read_intrinsics": "colonmatch.io", "Intrinsics": "colonmatch.io", "InputError": "colonmatch.errors",

@@ -8,11 +8,11 @@ import sys
 
 import numpy as np
 import pytest
-from test_ctc_helpers import Torus, make_volume, rotation
 from typer.testing import CliRunner
 
 from colonmatch.errors import InputError
 from colonmatch.io.ct import write_ct
+from data_tools.synthetic.torus_ct import Torus, make_volume, rotation
 
 
 @pytest.fixture(scope="module")
@@ -26,12 +26,10 @@ def case(tmp_path_factory):
 
 
 def _invoke(args):
-    from colonmatch.cli import app
-    from colonmatch.cli import ctc as _  # noqa: F401  (registers the command)
+    from colonmatch.cli import _register, app
 
-    # With one command registered, typer runs it without its name.
-    names = [c.name for c in app.registered_commands]
-    return CliRunner().invoke(app, args if len(names) > 1 else args[1:])
+    _register()
+    return CliRunner().invoke(app, args)
 
 
 def test_cli_writes_the_ctc_folder_and_a_summary(case):
@@ -62,8 +60,7 @@ def test_console_script_prints_one_line_and_exits_2(tmp_path):
             f"sys.argv = ['colonmatch', 'ctc', {str(tmp_path / 'missing.nii.gz')!r}, '--out', "
             f"{str(tmp_path / 'o')!r}]; main()")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    if "No module named" in proc.stderr:
-        pytest.skip("another stage's CLI module is not there yet: " + proc.stderr.strip().splitlines()[-1])
-    assert proc.returncode == 2
+    # Every command module is imported here (main registers them all): a broken import fails.
+    assert proc.returncode == 2, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "missing.nii.gz" in lines[0] and "CT not found" in lines[0]

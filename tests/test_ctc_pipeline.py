@@ -8,14 +8,6 @@ import json
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
-from test_ctc_helpers import (
-    Torus,
-    area_samples,
-    make_volume,
-    ring_centerline,
-    rotation,
-    true_distance_mm,
-)
 
 from colonmatch.ctc import (
     Annotations,
@@ -24,6 +16,14 @@ from colonmatch.ctc import (
     PolypAnnotation,
     extract_ctc,
     load_patches,
+)
+from data_tools.synthetic.torus_ct import (
+    Torus,
+    area_samples,
+    make_volume,
+    ring_centerline,
+    rotation,
+    true_distance_mm,
 )
 
 # Small enough for a few seconds a run; radius and spacing scaled to the 8 mm tube.

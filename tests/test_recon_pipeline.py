@@ -21,8 +21,9 @@ from data_tools.synthetic.scenes import bumpy_scene
 W, H = 160, 96
 KI = Intrinsics(width=W, height=H, fx=100.0, fy=100.0, cx=(W - 1) / 2, cy=(H - 1) / 2)
 PROGRESSIVE = FrameSettings(upper_field=False, scale=(1.0, 1.0))
-SETTINGS = ReconSettings(frames=PROGRESSIVE, sweep=SweepSettings(n_views=8, n_planes=48),
-                         ref_stride=3)
+# The paper's variance cost: these renders' light does not move (gain 1, no vignette).
+SETTINGS = ReconSettings(frames=PROGRESSIVE,
+                         sweep=SweepSettings(n_views=8, n_planes=48, cost="variance"), ref_stride=3)
 
 
 def sweep_poses(n: int) -> np.ndarray:

@@ -11,15 +11,14 @@ import pytest
 from colonmatch.errors import InputError
 from colonmatch.recon.planesweep import (
     SweepSettings,
-    coverage_count,
-    derotate_view,
-    footprint_spans,
     inverse_depth_planes,
     plane_homography,
     plane_sweep,
     sweep,
     sweep_operands,
 )
+from colonmatch.recon.planesweep.geometry import coverage_count, footprint_spans
+from colonmatch.recon.planesweep.warps import derotate_view
 from colonmatch.transforms import look_at
 from data_tools.synthetic.scenes import bumpy_scene, plane_scene, sideways_poses
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from colonmatch.recon.roi import ROISettings, crop_to_roi, fixation_point, geodesic_from
+from colonmatch.recon.crop import CropSettings, crop_view, fixation_point, geodesic_from
 from colonmatch.transforms import look_at
 
 
@@ -40,14 +40,14 @@ def test_crop_keeps_a_geodesic_disc_around_the_fixated_point():
     T = np.stack([look_at(np.array([4.0, 0.0, dz]), target, np.array([0.0, 0.0, 1.0]))
                   for dz in np.linspace(-2, 2, 5)])
     assert np.linalg.norm(fixation_point(T) - target) < 1e-6
-    roi, res = crop_to_roi(cloud, T, radius=12.0, settings=ROISettings(max_points=10**6))
-    Q = np.asarray(roi.points)
+    res = crop_view(cloud, T, radius=12.0, settings=CropSettings(max_points=10**6))
+    Q = np.asarray(res.cloud.points)
     arc = np.hypot(10.0 * np.abs(np.arctan2(Q[:, 1], Q[:, 0])), Q[:, 2])
     assert arc.max() <= 12.0 + 0.5
     assert np.linalg.norm(res.fixation_world - target) < 0.5
     # The Euclidean ball of the same radius holds more: it reaches farther round the bend.
-    flat, _ = crop_to_roi(cloud, T, radius=12.0, settings=ROISettings(max_points=10**6, geodesic=False))
-    assert len(flat.points) > 1.05 * len(Q)
+    flat = crop_view(cloud, T, radius=12.0, settings=CropSettings(max_points=10**6, geodesic=False))
+    assert flat.n_points > 1.05 * len(Q)
 
 
 def test_points_across_an_occlusion_edge_are_measured_straight():

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import json
 
 import numpy as np
 import pytest
@@ -29,19 +28,23 @@ def test_run_and_batch_on_a_small_paper_phantom(e2e_case, tmp_path):
     assert (r1.n_done, r1.n_skipped, r1.n_failed) == (1, 0, 0)
     res = tmp_path / "batch" / "cases" / "paper_e2e__gt"
     for f in ("report.md", "report.html", "run.json", "score/scores.csv", "score/summary.json",
-              "ctc/patches.npz", "recon/cloud.ply", "figures/fig5_reconstruction.png"):
+              "ctc/patches.npz", "recon/cloud.ply", "crop/cloud.ply", "crop/crop.json",
+              "figures/fig5_reconstruction.png"):
         assert (res / f).is_file(), f
     rows = list(csv.DictReader(open(r1.table)))
     assert [r["method"] for r in rows] == list(methods) and all(r["status"] == "ok" for r in rows)
-    truth = json.loads((e2e_case / "truth.json").read_text())
-    figs = {f["method"]: f for f in json.loads((res / "paper_figures.json").read_text())}
-    # The 15 mm polyp is the sweep's target; its patch is scored and ranked by every method.
-    assert truth["target_polyp_id"] == 2
+    from colonmatch.scoring import load_paper_figures, load_score_dir, target_polyp
+
+    # The 15 mm polyp (id 2) is the sweep's target: as in the README's demo, both methods put
+    # it first of all 370 patches, and the 8 mm polyp's σ is well above it.
+    assert target_polyp(e2e_case / "truth.json") == 2
+    figs = {f.method: f for f in load_paper_figures(res)}
     for f in figs.values():
-        assert f["correct_patch"] is not None and 1 <= f["correct_rank"] <= 370
-        assert np.isfinite(f["sigma_correct_mm"]) and f["sigma_correct_mm"] > 0
-    # Our matcher tells the two reported polyps apart: the 15 mm one wins.
-    assert figs["matcher"]["polyp_ratio"]["1"] > 1.0
+        assert f.correct_rank == 1 and f.best_label == "polyp", f
+        assert f.ratio_other_polyp > 1.2, f
+    # Given poses are metric: no method changed the scale of any patch's transform.
+    for m in load_score_dir(res / "score").methods:
+        assert np.allclose(np.cbrt(np.linalg.det(m.T_ct_oc[:, :3, :3])), 1.0, atol=1e-9), m.name
     # Resumed: nothing redone, the table is the same.
     before = open(r1.table).read()
     r2 = run_batch([e2e_case], tmp_path / "batch", poses=("gt",), methods=methods, progress=False)
@@ -61,7 +64,9 @@ def test_run_and_batch_on_a_small_paper_phantom(e2e_case, tmp_path):
         return [{k: v for k, v in r.items() if k != "time_s"} for r in csv.DictReader(text)]
     assert no_time(open(r3.table)) == no_time(before.splitlines())
     assert (res / "recon" / "cloud.ply").stat().st_mtime_ns == cloud_mtime
-    assert "cpd" in json.loads((res / "run.json").read_text())["rescored"]
+    from colonmatch.scoring import load_run_record
+
+    assert "cpd" in load_run_record(res).rescored
     scores = list(csv.DictReader(open(res / "score" / "scores.csv")))
     assert sorted({r["method"] for r in scores}) == ["cpd", "matcher"] and len(scores) == 2 * 370
 
@@ -84,8 +89,9 @@ def test_batch_rejects_missing_case(tmp_path):
 
 @pytest.mark.slow
 def test_demo_prints_the_ranking_and_names_only_final_paths(tmp_path):
-    """`colonmatch demo` end to end on a small video: the ranking with the 15 mm polyp first
-    for the paper's cpd, the Table 1 ratio, and no output naming the temporary folder."""
+    """`colonmatch demo` end to end on a small video: the README's ranking (the 15 mm polyp
+    first for the paper's cpd and the default matcher), the Table 1 ratio, and no output
+    naming a temporary folder."""
     from typer.testing import CliRunner
 
     from colonmatch.cli import app
@@ -97,9 +103,10 @@ def test_demo_prints_the_ranking_and_names_only_final_paths(tmp_path):
     rows = {line.split()[0]: line.split() for line in res.output.splitlines()
             if line.split() and line.split()[0] in ("matcher", "cpd")}
     # method, best patch, label, correct rank, sigma correct, wrong/correct polyp
-    assert rows["cpd"][2] == "polyp" and rows["cpd"][3] == "1"
+    for method in ("matcher", "cpd"):
+        assert rows[method][2] == "polyp" and rows[method][3] == "1", res.output
     assert float(rows["cpd"][5]) > 1.5
     assert (out / "result" / "report.md").is_file()
-    for f in (out / "result").rglob("*"):
+    for f in out.rglob("*"):
         if f.suffix in (".json", ".md", ".html", ".csv"):
             assert ".part" not in f.read_text(), f

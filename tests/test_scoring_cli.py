@@ -28,13 +28,26 @@ def test_ctc_folder_without_patches(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-def test_cli_reports_a_collinear_cloud_and_writes_nothing(tmp_path):
-    _write_cloud(tmp_path / "line.ply", np.outer(np.arange(30.0), [1, 0, 0]))
-    (tmp_path / "ctc").mkdir()
-    (tmp_path / "ctc" / "patches.npz").write_bytes(b"")
-    r = CliRunner().invoke(app, ["score", str(tmp_path / "line.ply"), str(tmp_path / "ctc"),
-                                 "--out", str(tmp_path / "out")])
-    assert r.exit_code != 0
+def test_cli_reports_a_collinear_cloud_and_writes_nothing(tmp_path, monkeypatch, capsys):
+    """A valid CTC folder, so the cloud is what fails: one line naming it, exit 2, no output."""
+    import sys
+
+    from colonmatch.cli import main
+    from colonmatch.ctc import write_patches
+    from data_tools.synthetic.colon import extract_patches, synthetic_colon
+
+    ctc = tmp_path / "ctc"
+    ctc.mkdir()
+    write_patches(ctc, extract_patches(synthetic_colon(3, length_mm=60.0, n_polyps=1), n_patches=3))
+    line = tmp_path / "line.ply"
+    _write_cloud(line, np.outer(np.arange(30.0), [1, 0, 0]))
+    monkeypatch.setattr(sys, "argv", ["colonmatch", "score", str(line), str(ctc),
+                                      "--out", str(tmp_path / "out")])
+    with pytest.raises(SystemExit) as exit_:
+        main()
+    assert exit_.value.code == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and str(line) in err[0] and "collinear" in err[0], err
     assert not (tmp_path / "out").exists()
 
 

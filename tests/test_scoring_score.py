@@ -12,7 +12,8 @@ from colonmatch.errors import InputError
 from colonmatch.registration.methods import METHOD_NAMES, get_method
 from colonmatch.registration.settings import ScoreSettings
 from colonmatch.scoring import score
-from colonmatch.scoring.score import validate_cloud, write_table
+from colonmatch.scoring.score import validate_cloud
+from colonmatch.scoring.store import load_score_dir, load_summary, write_score_dir
 from data_tools.synthetic.colon import cut_oc_view, extract_patches, synthetic_colon
 
 FAST = ScoreSettings(progress=False)
@@ -40,9 +41,9 @@ def test_the_viewed_polyp_ranks_first(table, case, method):
     m = table[method]
     assert m.rank[view.polyp] == 1
     summary = table.summary()[method]
-    assert summary["which_polyp"]["polyp_id"] == view.polyp
-    assert summary["best_patch"]["patch_id"] == view.polyp
-    assert 0 < summary["best_patch"]["probability"] <= 1
+    assert summary.which_polyp.polyp_id == view.polyp
+    assert summary.best_patch.patch_id == view.polyp
+    assert 0 < summary.best_patch.probability <= 1
 
 
 @pytest.mark.parametrize("method, tol_mm", [("matcher", 2.5), ("cpd", 1.0)])
@@ -73,18 +74,25 @@ def test_matcher_finds_the_large_polyp_where_cpd_does_not(case):
 
 
 def test_score_folder_follows_formats(table, tmp_path):
-    write_table(table, tmp_path)
+    write_score_dir(tmp_path, table)
     with open(tmp_path / "scores.csv") as f:
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == ["patch_id", "method", "sigma", "rank", "sigma_over_min", "cx", "cy",
-                             "cz", "label", "polyp_id", "fitness", "time_s"]
+                             "cz", "label", "polyp_id", "fitness"]
     assert len(rows) == 2 * 40
     assert min(float(r["sigma_over_min"]) for r in rows if r["method"] == "cpd") == 1.0
     z = np.load(tmp_path / "transforms.npz")
     assert sorted(z.files) == ["cpd", "matcher"] and z["cpd"].shape == (40, 4, 4)
     s = json.loads((tmp_path / "summary.json").read_text())
     assert set(s["methods"]) == {"matcher", "cpd"}
-    assert s["settings"]["cpd"]["w"] == 0.1
+    assert s["settings"]["cpd"]["cpd"]["w"] == 0.1
+    # Read back: the same σ, ranks, transforms and answers, exactly.
+    back = load_score_dir(tmp_path)
+    for m in table.methods:
+        b = back[m.name]
+        assert np.array_equal(b.sigma, m.sigma)
+        assert (b.rank == m.rank).all() and np.array_equal(b.T_ct_oc, m.T_ct_oc)
+        assert load_summary(tmp_path)[m.name] == table.summary()[m.name]
 
 
 def test_icp_baselines_share_the_table(case):
@@ -94,7 +102,7 @@ def test_icp_baselines_share_the_table(case):
     t = score(view.points, patches, **sub)
     for m in t.methods:
         assert np.isfinite(m.sigma).all() and (m.sigma >= 0).all()   # icp-point may collapse
-        assert all(0 <= r.fitness <= 1 for r in m.results)
+        assert ((0 <= m.fitness) & (m.fitness <= 1)).all()
 
 
 def test_unknown_method_lists_the_valid_ones():
@@ -134,12 +142,17 @@ def test_pycpd_method_agrees_with_cpd_from_the_same_start():
     patches = extract_patches(colon, n_patches=6, radius_mm=15.0)
     view = cut_oc_view(colon.mesh, colon.polyp_centers[0], colon.polyp_normals[0], seed=5,
                        n_points=400, polyp=0)
-    t = score(view.points, patches, methods=("cpd", "pycpd"), normals=view.normals,
-              settings=FAST)
-    a, b = t["cpd"], t["pycpd"]
-    same = [i for i in range(6) if a.results[i].start == b.results[i].start]
+    from colonmatch.registration.init import viewing_direction
+    from colonmatch.registration.methods import Problem
+    from colonmatch.registration.surface import Surface
+
+    problem = Problem(view.points, viewing_direction(view.points, view.normals), patches,
+                      Surface(None, np.asarray(patches.points_mm, float)), FAST,
+                      faces_camera=True)
+    a, b = get_method("cpd").run(problem), get_method("pycpd").run(problem)
+    same = [i for i in range(6) if a[i].start == b[i].start]
     assert len(same) >= 2
-    rel = np.array([abs(a.sigma[i] / b.sigma[i] - 1) for i in same])
+    rel = np.array([abs(a[i].sigma_mm / b[i].sigma_mm - 1) for i in same])
     # From one start the two can still end in different local optima (cpd's subsampled
     # coarse stage vs pycpd at full resolution): seen once at 8.5 %. Most agree closely.
     assert (rel < 0.02).sum() >= 2 and rel.max() < 0.10, rel

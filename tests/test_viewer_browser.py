@@ -7,8 +7,6 @@ Set ``COLONMATCH_SCREENSHOT=path.png`` to keep the first screenshot (docs/img/vi
 
 from __future__ import annotations
 
-import contextlib
-import io
 import os
 import shutil
 import time
@@ -17,57 +15,26 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytestmark = pytest.mark.browser
+from viewer.screenshot import (
+    CHROMIUM,
+    VIEWPORT,
+    headless_chromium,
+    heatmap_visible,
+    save_page,
+    scene_pixels,
+    wait_for,
+)
 
-CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
-        "--enable-unsafe-swiftshader", "--disable-background-networking",
-        "--disable-component-update", "--no-first-run", "--disable-sync"]
-VIEWPORT = {"width": 1280, "height": 640}
-SCENE = (0, 0, 860, 640)        # the canvas left of the control panel: x0, y0, x1, y1
+pytestmark = pytest.mark.browser
 
 
 @pytest.fixture(scope="module")
 def browser():
     if not Path(CHROMIUM).exists():
         pytest.skip(f"{CHROMIUM} not installed (apt-get install chromium; `make test` does it)")
-    sync_api = pytest.importorskip("playwright.sync_api")
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+    pytest.importorskip("playwright.sync_api")
+    with headless_chromium() as b:
         yield b
-        b.close()
-
-
-def _rgb(png: bytes) -> np.ndarray:
-    import matplotlib.image
-
-    img = matplotlib.image.imread(io.BytesIO(png), format="png")
-    return (img[..., :3] * 255).round().astype(np.int16)
-
-
-def _scene(page) -> np.ndarray:
-    x0, y0, x1, y1 = SCENE
-    return _rgb(page.screenshot(clip={"x": x0, "y": y0, "width": x1 - x0, "height": y1 - y0}))
-
-
-def heatmap_visible(img: np.ndarray, cmap: str = "viridis") -> bool:
-    """The canvas shows the colormap: coloured wall, in its hues, from both ends of it.
-
-    Shading changes brightness (and the lights tint a little), so pixels are compared by
-    chromaticity; the purple and the green-yellow ends must both be present.
-    """
-    from viewer.colors import colormap_lut
-
-    rgb = img.reshape(-1, 3).astype(float)
-    sat = rgb[rgb.max(1) - rgb.min(1) > 30]
-    if len(sat) < 0.05 * len(rgb):
-        return False
-    lut = colormap_lut(cmap).astype(float)
-    chroma = sat / np.maximum(sat.sum(1, keepdims=True), 1)
-    d = np.linalg.norm(chroma[:, None, :] - (lut / lut.sum(1, keepdims=True))[None, ::4], axis=2).min(1)
-    purple = (sat[:, 2] > sat[:, 1]).mean()
-    green_yellow = (sat[:, 1] > sat[:, 2]).mean()
-    return bool((d < 0.06).sum() > 0.01 * len(rgb) and purple > 0.02 and green_yellow > 0.02)
 
 
 def cloud_pixels(img: np.ndarray) -> int:
@@ -76,16 +43,6 @@ def cloud_pixels(img: np.ndarray) -> int:
     chroma = rgb / np.maximum(rgb.sum(1, keepdims=True), 1)
     ref = np.array([230, 120, 90]) / 440
     return int(((np.linalg.norm(chroma - ref, axis=1) < 0.04) & (rgb.max(1) > 80)).sum())
-
-
-def _wait(predicate, timeout_s: float, what: str, step_s: float = 0.3):
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < timeout_s:
-        out = predicate()
-        if isinstance(out, np.ndarray) or bool(out):
-            return out
-        time.sleep(step_s)
-    raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
 
 
 def test_review_in_browser(browser, tmp_path):
@@ -102,42 +59,39 @@ def test_review_in_browser(browser, tmp_path):
 
         # The page loads and the canvas shows the heatmap's colours.
         def shows_heatmap():
-            img = _scene(page)
+            img = scene_pixels(page)
             return img if heatmap_visible(img) else None
-        _wait(shows_heatmap, 90, "the heatmap in the canvas")
+        wait_for(shows_heatmap, 90, "the heatmap in the canvas")
         print(f"heatmap visible {time.perf_counter() - t0:.1f} s after page.goto")
         if os.environ.get("COLONMATCH_SCREENSHOT"):
-            with contextlib.suppress(Exception):      # the "Software WebGL" notice
-                page.locator(".mantine-Notification-root button").first.click(timeout=3000)
-            time.sleep(2.0)                    # labels lay out a moment later
-            page.screenshot(path=os.environ["COLONMATCH_SCREENSHOT"])
+            save_page(page, os.environ["COLONMATCH_SCREENSHOT"])
         assert len(app.server.get_clients()) == 1
 
         # A row of the ranked list selects its patch (server state, panel and scene change).
         row2 = int(app.scores.top(2)[1])
-        before = _scene(page)
+        before = scene_pixels(page)
         page.get_by_role("button", name=f"#2  patch {row2} ").click()
-        _wait(lambda: app.selected == row2, 20, "the ranked-list row to select its patch")
-        _wait(lambda: page.get_by_text(f"patch {row2}", exact=True).count() > 0, 20, "the panel to update")
+        wait_for(lambda: app.selected == row2, 20, "the ranked-list row to select its patch")
+        wait_for(lambda: page.get_by_text(f"patch {row2}", exact=True).count() > 0, 20, "the panel to update")
         assert row2 == res.polyp_patches[2]
 
         # "Fly to" puts this tab's camera in the lumen, facing the patch with the OC cloud on it.
         page.get_by_role("button", name="Fly to (view from the lumen)").click()
         client = next(iter(app.server.get_clients().values()))
         expect = app.data.centers_mm[row2] + app.data.normals[row2] * app.settings.fly_distance_mm
-        _wait(lambda: np.allclose(client.camera.position, expect, atol=0.5), 20, "the camera to fly")
-        inside = _wait(lambda: (lambda im: im if cloud_pixels(im) > 200 else None)(_scene(page)), 30,
+        wait_for(lambda: np.allclose(client.camera.position, expect, atol=0.5), 20, "the camera to fly")
+        inside = wait_for(lambda: (lambda im: im if cloud_pixels(im) > 200 else None)(scene_pixels(page)), 30,
                        "the registered OC cloud in the view from the lumen")
         if os.environ.get("COLONMATCH_SCREENSHOT"):
             page.screenshot(path=os.environ["COLONMATCH_SCREENSHOT"].replace(".png", "_lumen.png"))
         assert (np.abs(inside - before).max(2) > 30).sum() > 1000
 
         # Picking another method in the GUI's dropdown changes the colours.
-        before = _scene(page)
+        before = scene_pixels(page)
         page.locator("input[value='cpd']").first.click()
         page.get_by_role("option", name="icp-point").click()
-        _wait(lambda: app.method == "icp-point", 20, "the method to change on the server")
-        changed = _wait(lambda: (lambda im: im if np.abs(im - before).mean() > 3 else None)(_scene(page)),
+        wait_for(lambda: app.method == "icp-point", 20, "the method to change on the server")
+        changed = wait_for(lambda: (lambda im: im if np.abs(im - before).mean() > 3 else None)(scene_pixels(page)),
                         30, "the colours to change")
         assert heatmap_visible(changed)
         assert app.selected == res.best["icp-point"]
@@ -149,12 +103,12 @@ def test_review_in_browser(browser, tmp_path):
         app.fly_to(client, target)
         time.sleep(1.5)
         page.mouse.click(VIEWPORT["width"] / 2, VIEWPORT["height"] / 2)
-        _wait(lambda: app.selected == target, 30, f"a canvas click to select patch {target}")
+        wait_for(lambda: app.selected == target, 30, f"a canvas click to select patch {target}")
 
         # A second tab joins the same scene.
         page2 = browser.new_page(viewport={"width": 640, "height": 400})
         page2.goto(app.url)
-        _wait(lambda: len(app.server.get_clients()) == 2, 30, "a second client")
+        wait_for(lambda: len(app.server.get_clients()) == 2, 30, "a second client")
         page2.close()
         page.close()
     finally:
@@ -176,7 +130,7 @@ def test_open_time_200k_vertices_370_patches(browser, tmp_path):
         page = browser.new_page(viewport=VIEWPORT)
         page.goto(app.url)
         page.wait_for_selector("canvas", timeout=30_000)
-        _wait(lambda: heatmap_visible(_scene(page)), 120, "the 200k-vertex heatmap")
+        wait_for(lambda: heatmap_visible(scene_pixels(page)), 120, "the 200k-vertex heatmap")
         t_total = time.perf_counter() - t0
         print(f"server ready {t_server:.2f} s (app {app.open_time_s:.2f} s), "
               f"heatmap in the browser {t_total:.2f} s")

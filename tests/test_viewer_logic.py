@@ -187,8 +187,15 @@ def _copy(result, tmp_path):
     (lambda r: (r / "ctc" / "patches.npz").write_bytes(b"PK\x03\x04junk"), r"patches.npz: unreadable"),
     (lambda r: (r / "score" / "scores.csv").unlink(), r"scores.csv: missing: the σ table"),
     (lambda r: (r / "score" / "scores.csv").write_text("a,b\n1,2\n"), r"scores.csv: not a scores table"),
-    (lambda r: (r / "score" / "scores.csv").write_text("patch_id,method,sigma\n999,cpd,1\n"),
-     r"patch_id 999 outside the 40"),
+    (lambda r: (r / "score" / "scores.csv").write_text(
+        "patch_id,method,sigma,rank,sigma_over_min,cx,cy,cz,label,polyp_id,fitness\n"
+        "999,cpd,1,1,1,0,0,0,wall,-1,1\n"), r"patch_id 999 outside the 40"),
+    (lambda r: (r / "score" / "scores.csv").write_text(
+        "\n".join((r / "score" / "scores.csv").read_text().splitlines()[:30]) + "\n"),
+     r"scores.csv: method 'cpd' has 29 of the 40 patches"),
+    (lambda r: (r / "score" / "scores.csv").write_text(
+        (r / "score" / "scores.csv").read_text().replace("\n1,cpd,", "\n1,cpd,-", 1)),
+     r"scores.csv: line 3: .*σ ≥ 0"),
     (lambda r: (r / "score" / "transforms.npz").write_bytes(b"junk"), r"transforms.npz: unreadable"),
     (lambda r: (r / "score" / "summary.json").write_text("{"), r"summary.json: corrupt JSON"),
     (lambda r: (r / "recon" / "poses.txt").write_text("0 1 2\n"), r"poses.txt: line 1"),
@@ -340,9 +347,9 @@ def test_frames_come_from_the_source_video_when_no_images(result, tmp_path):
     (r / "recon" / "reconstruction.json").write_text(__import__("json").dumps(info))
     d = load_result(r)
     assert d.camera.frames == () and d.camera.video == video
-    from viewer.app import ViewerApp
+    from viewer.cameras import OcCameras
 
-    frames = ViewerApp._video_frames(types.SimpleNamespace(
+    frames = OcCameras._video_frames(types.SimpleNamespace(
         data=d, _frustum_indices=lambda: np.arange(6)))
     assert sorted(frames) == list(range(6)) and abs(int(frames[5].mean()) - 200) < 10
 

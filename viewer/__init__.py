@@ -3,11 +3,12 @@
 ``serve(result_dir)`` starts it; ``colonmatch view DIR`` is the command line twin.
 """
 
-from viewer.app import ViewerApp, ViewSettings, serve
+from viewer.app import ViewerApp, serve
 from viewer.colors import ColorScale, Interpolation, default_range, patch_interpolation
 from viewer.data import Camera, MethodScores, ResultData, find_result, load_result
 from viewer.geometry import fly_to_pose, overview_camera
 from viewer.glb import mesh_glb
+from viewer.settings import ViewSettings
 
 __all__ = [
     "Camera",

@@ -10,7 +10,6 @@ raises :class:`InputError` naming it.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import zipfile
@@ -19,41 +18,16 @@ from pathlib import Path
 import numpy as np
 
 from colonmatch.errors import InputError
+from colonmatch.scoring.store import MethodScores, load_score_dir
 from viewer.ply import read_ply
+
+__all__ = ["Camera", "MethodScores", "ResultData", "ResultPaths", "find_result", "load_result"]
 
 _SCORE_NAMES = ("score", "scores", "scoring")
 _RECON_NAMES = ("recon", "reconstruct", "reconstruction")
 _CTC_NAMES = ("ctc",)
 _REQUIRED_COLUMNS = ("patch_id", "method", "sigma")
 _FRAME_EXT = (".png", ".jpg", ".jpeg")
-
-
-@dataclasses.dataclass(frozen=True)
-class MethodScores:
-    """One method's σ over the P patches.
-
-    Attributes:
-        name: method name as in scores.csv.
-        sigma: (P,) σ in CT mm (NaN where the method gave none).
-        rank: (P,) 1 = lowest σ.
-        sigma_over_min: (P,) σ / min σ.
-        T_ct_oc: (P, 4, 4) the fitted OC→CT transform per patch, or None.
-    """
-
-    name: str
-    sigma: np.ndarray
-    rank: np.ndarray
-    sigma_over_min: np.ndarray
-    T_ct_oc: np.ndarray | None
-
-    @property
-    def best(self) -> int:
-        """Patch index of the lowest σ."""
-        return int(np.nanargmin(self.sigma))
-
-    def top(self, k: int) -> np.ndarray:
-        """(≤ k,) patch indices, lowest σ first."""
-        return np.argsort(np.where(np.isfinite(self.sigma), self.sigma, np.inf), kind="stable")[:k]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,7 +64,7 @@ class ResultData:
         labels: (P,) ``polyp`` / ``fold`` / ``wall``.
         polyp_ids: (P,) annotated polyp id, -1 when none.
         methods: per method σ, rank and transforms, in scores.csv order.
-        summary: summary.json's per-method dict (empty when missing).
+        summary: method → its answer (:class:`colonmatch.scoring.answers.MethodSummary`).
         cloud_oc: (M, 3) float32 OC cloud in its own frame, or None.
         cloud_colors: (M, 3) uint8 colours of the cloud, or None.
         camera: the OC sweep, or None.
@@ -128,17 +102,12 @@ class ResultData:
                 return m
         raise KeyError(f"unknown method {name!r}; valid: {', '.join(self.method_names)}")
 
-    def correct_patch(self, method: MethodScores) -> int | None:
-        """The patch of the true polyp (truth.json's target), else the best polyp patch."""
-        polyp = np.flatnonzero(self.polyp_ids >= 0)
-        if self.target_polyp_id is not None:
-            hit = polyp[self.polyp_ids[polyp] == self.target_polyp_id]
-            if len(hit):
-                return int(hit[0])
-        if not len(polyp):
-            return None
-        return int(polyp[np.nanargmin(method.sigma[polyp])]) if np.isfinite(method.sigma[polyp]).any() \
-            else int(polyp[0])
+    def correct_patch(self, method: MethodScores | None = None) -> int | None:
+        """The patch of the true polyp (truth.json's target); None when no target is known.
+        The same for every method (the argument is accepted for symmetry with the panels)."""
+        from colonmatch.scoring.answers import correct_patch
+
+        return correct_patch(self.polyp_ids, self.target_polyp_id)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -184,19 +153,17 @@ def load_result(root: str | Path) -> ResultData:
     normals = ply.normals if ply.normals is not None else vertex_normals(ply.points, ply.faces)
     patches = _load_patches(paths.ctc)
     P = len(patches.centers_mm)
-    methods = _read_scores(_need(paths.score / "scores.csv", "the σ table"), P)
-    methods = _attach_transforms(paths.score / "transforms.npz", methods, notes)
-    summary = _read_json(paths.score / "summary.json", notes)
-    summary = summary.get("methods", summary) if isinstance(summary, dict) else {}
+    table = load_score_dir(paths.score, n_patches=P, notes=notes)
+    methods, summary = table.methods, table.summary()
     cloud = colors = camera = None
     if paths.recon is None:
         notes.append("no recon/ folder: the OC cloud and cameras are not shown")
     else:
         # The scored cloud (the view around the polyp) when the run cropped one.
-        roi = paths.recon / "cloud_roi.ply"
-        cloud, colors = _read_cloud(roi if roi.is_file() else paths.recon / "cloud.ply", notes)
+        view = paths.score.parent / "crop" / "cloud.ply"
+        cloud, colors = _read_cloud(view if view.is_file() else paths.recon / "cloud.ply", notes)
         camera = _read_camera(paths, notes)
-    target, diameters = _read_truth(paths, notes)
+    target, diameters = _read_truth(paths)
     return ResultData(
         root=paths.root, vertices=ply.points, faces=ply.faces, vertex_normals=normals,
         centers_mm=np.asarray(patches.centers_mm, float), normals=np.asarray(patches.normals, float),
@@ -243,60 +210,6 @@ def _load_patches_npz(path: Path):
     except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
         raise InputError(path, f"unreadable patches file ({type(exc).__name__}: {exc})") from None
     return type("Patches", (), d)
-
-
-def _read_scores(path: Path, P: int) -> tuple[MethodScores, ...]:
-    try:
-        with open(path, newline="") as f:
-            reader = csv.DictReader(f)
-            missing = [c for c in _REQUIRED_COLUMNS if c not in (reader.fieldnames or ())]
-            if missing:
-                raise InputError(path, f"not a scores table: missing column(s) {', '.join(missing)}")
-            rows = list(reader)
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise InputError(path, f"unreadable scores table ({exc})") from None
-    if not rows:
-        raise InputError(path, "the scores table has no rows")
-    by_method: dict[str, np.ndarray] = {}
-    for lineno, r in enumerate(rows, 2):
-        try:
-            i, s = int(r["patch_id"]), float(r["sigma"])
-        except (TypeError, ValueError):
-            raise InputError(path, f"line {lineno}: patch_id or sigma is not a number") from None
-        if not 0 <= i < P:
-            raise InputError(path, f"line {lineno}: patch_id {i} outside the {P} CTC patches")
-        sig = by_method.setdefault(r["method"], np.full(P, np.nan))
-        sig[i] = s if s > 0 else np.nan
-    out = []
-    for name, sig in by_method.items():
-        if not np.isfinite(sig).any():
-            raise InputError(path, f"method {name!r} has no finite σ")
-        order = np.argsort(np.where(np.isfinite(sig), sig, np.inf), kind="stable")
-        rank = np.empty(P, np.int64)
-        rank[order] = np.arange(1, P + 1)
-        out.append(MethodScores(name, sig, rank, sig / np.nanmin(sig), None))
-    return tuple(out)
-
-
-def _attach_transforms(path: Path, methods, notes: list[str]) -> tuple[MethodScores, ...]:
-    if not path.is_file():
-        notes.append(f"no {path.name}: the OC cloud cannot be registered onto patches")
-        return methods
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            T = {k: z[k] for k in z.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise InputError(path, f"unreadable transforms ({type(exc).__name__}: {exc})") from None
-    out = []
-    for m in methods:
-        t = T.get(m.name)
-        if t is not None and (t.shape != (len(m.sigma), 4, 4) or not np.isfinite(t).all()):
-            raise InputError(path, f"{m.name!r}: expected ({len(m.sigma)}, 4, 4) finite "
-                             f"transforms, got shape {t.shape}")
-        if t is None:
-            notes.append(f"no transforms for {m.name!r} in {path.name}")
-        out.append(dataclasses.replace(m, T_ct_oc=t))
-    return tuple(out)
 
 
 def _read_json(path: Path, notes: list[str]):
@@ -372,25 +285,23 @@ def _find_frames(paths: ResultPaths, n: int, info: dict) -> tuple[Path, ...]:
 
 
 def _case_dir(paths: ResultPaths) -> Path | None:
-    run = paths.root / "run.json"
-    if run.is_file():
-        try:
-            case = json.loads(run.read_text()).get("case")
-        except (OSError, json.JSONDecodeError):
-            case = None
-        if case and Path(case).is_dir():
-            return Path(case)
+    from colonmatch.scoring.store import load_run_record
+
+    if (paths.score.parent / "run.json").is_file():
+        case = Path(load_run_record(paths.score.parent).case)
+        if case.is_dir():
+            return case
     sibling = paths.root.parent / "case"
     return sibling if sibling.is_dir() else None
 
 
-def _read_truth(paths: ResultPaths, notes: list[str]) -> tuple[int | None, dict]:
+def _read_truth(paths: ResultPaths) -> tuple[int | None, dict]:
+    """The sweep's target polyp and the polyps' diameters, from the case's truth.json."""
+    from colonmatch.ctc.annotations import read_annotations
+
     case = _case_dir(paths)
     for p in (paths.root / "truth.json", case / "truth.json" if case else None):
         if p is not None and p.is_file():
-            truth = _read_json(p, notes)
-            diam = {int(q["id"]): float(q["diameter_mm"]) for q in truth.get("polyps", [])
-                    if "id" in q and "diameter_mm" in q}
-            target = truth.get("target_polyp_id")
-            return (int(target) if target is not None else None), diam
+            truth = read_annotations(p)
+            return truth.target_polyp_id, {q.polyp_id: q.diameter_mm for q in truth.polyps}
     return None, {}

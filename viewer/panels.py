@@ -59,18 +59,22 @@ def polyp_table_markdown(d: ResultData, m: MethodScores) -> str:
     if not len(polyp):
         return "_No annotated polyps in the CTC patches._"
     correct = d.correct_patch(m)
-    note = "truth.json's target" if d.target_polyp_id is not None else "lowest-σ polyp (no truth.json)"
+    if correct is None:
+        note = "unknown (no truth target)"
+    else:
+        note = "truth.json's target" if d.target_polyp_id is not None else "lowest-σ polyp (no truth.json)"
     lines = [f"`{m.name}`; correct match = {note}", "",
              "| polyp | Ø mm | σ (mm) | σ / σ correct | rank |", "|---|---|---|---|---|"]
     for i in polyp:
         pid = int(d.polyp_ids[i])
         ok = " ✓" if i == correct else ""
+        ratio = "–" if correct is None else f"{m.sigma[i] / m.sigma[correct]:.3g}"
         lines.append(f"| {pid}{ok} | {d.polyp_diameters.get(pid, '–')} | {m.sigma[i]:.4g} | "
-                     f"{m.sigma[i] / m.sigma[correct]:.3g} | {m.rank[i]} |")
+                     f"{ratio} | {m.rank[i]} |")
     lines += ["", "| method | best wrong / correct | correct rank |", "|---|---|---|"]
     for mm in d.methods:
         c = d.correct_patch(mm)
         wrong = [i for i in polyp if i != c]
-        ratio = f"{np.nanmin(mm.sigma[wrong]) / mm.sigma[c]:.3g}" if wrong else "–"
-        lines.append(f"| {mm.name} | {ratio} | {mm.rank[c]} |")
+        ratio = f"{np.nanmin(mm.sigma[wrong]) / mm.sigma[c]:.3g}" if wrong and c is not None else "–"
+        lines.append(f"| {mm.name} | {ratio} | {'–' if c is None else mm.rank[c]} |")
     return "\n".join(lines)

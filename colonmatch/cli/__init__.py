@@ -23,9 +23,9 @@ app = typer.Typer(
 
 
 def _register() -> None:
-    from colonmatch.cli import ctc, phantom, reconstruct, run, score, view  # noqa: F401
+    from colonmatch.cli import crop, ctc, phantom, reconstruct, run, score, view  # noqa: F401
 
-    del ctc, phantom, reconstruct, run, score, view
+    del crop, ctc, phantom, reconstruct, run, score, view
 
 
 def main() -> None:

@@ -10,17 +10,14 @@ from colonmatch.cli import app
 
 
 def _print_ranking(result) -> None:
-    import json
-
-    figs = json.loads((result.out_dir / "paper_figures.json").read_text())
     typer.echo("")
     typer.echo(f"{'method':<10} {'best patch':>10} {'label':<7} {'correct rank':>12} "
                f"{'σ correct (mm)':>14} {'wrong/correct polyp':>19}")
-    for f in figs:
-        ratio = "–" if f["ratio_other_polyp"] is None else f"{f['ratio_other_polyp']:.2f}"
-        sc = "–" if f["sigma_correct_mm"] is None else f"{f['sigma_correct_mm']:.3f}"
-        typer.echo(f"{f['method']:<10} {f['best_patch']:>10} {f['best_label']:<7} "
-                   f"{str(f['correct_rank']):>12} {sc:>14} {ratio:>19}")
+    for f in result.figures:
+        ratio = "–" if f.ratio_other_polyp is None else f"{f.ratio_other_polyp:.2f}"
+        sc = "–" if f.sigma_correct_mm is None else f"{f.sigma_correct_mm:.3f}"
+        typer.echo(f"{f.method:<10} {f.best_patch:>10} {f.best_label:<7} "
+                   f"{str(f.correct_rank):>12} {sc:>14} {ratio:>19}")
     typer.echo(f"\nreport: {result.report_md}")
     typer.echo(f"viewer: colonmatch view {result.out_dir}")
 
@@ -55,31 +52,14 @@ def demo(
     overwrite: bool = typer.Option(False, help="Replace OUT if it exists."),
 ) -> None:
     """The main job end to end: a `paper` phantom, then `run` on it, then the report."""
-    import dataclasses
-
     from colonmatch.cli.phantom import _parse_size
+    from colonmatch.run.demo import run_demo
 
     overrides = _parse_size(size)
     if frames is not None:
         overrides["n_frames"] = frames
-    from colonmatch.io.atomic import atomic_dir
-    from colonmatch.run import RunSettings, run_case
-    from data_tools.phantom import make_phantom
-
-    with atomic_dir(out, overwrite=overwrite) as tmp:
-        typer.echo("[0/4] phantom (paper preset)")
-        ph = make_phantom(tmp / "case", seed=seed, preset="paper", **overrides)
-        typer.echo(f"      {ph.size_bytes / 1e6:.0f} MB, {ph.time_s:.1f} s")
-        result = run_case(tmp / "case", tmp / "result", settings=RunSettings(poses=poses),
-                          echo=typer.echo, display_dir=out / "result", display_case=out / "case")
-        # These name their inputs by path: point them at the final folder, not the temporary
-        # one, before it is renamed into place.
-        for f in (tmp / "result" / "run.json", tmp / "result" / "recon" / "reconstruction.json"):
-            if f.is_file():
-                f.write_text(f.read_text().replace(str(tmp.resolve()), str(out.resolve()))
-                             .replace(str(tmp), str(out)))
-    _print_ranking(dataclasses.replace(result, out_dir=out / "result",
-                                       report_md=out / "result" / result.report_md.name))
+    _print_ranking(run_demo(out, seed=seed, poses=poses, phantom=overrides, overwrite=overwrite,
+                            echo=typer.echo))
 
 
 @app.command("batch")

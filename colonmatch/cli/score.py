@@ -26,15 +26,11 @@ def score_command(
     summary.json."""
     from colonmatch.registration.settings import ScoreSettings, resolve_score_settings
     from colonmatch.scoring import DEFAULT_METHODS, score_to_dir
+    from colonmatch.scoring.answers import describe
 
     s = resolve_score_settings(ScoreSettings(seed=seed, workers=workers), metric=metric)
     table = score_to_dir(cloud, ctc_dir, out, methods=tuple(method or DEFAULT_METHODS),
                          overwrite=overwrite, settings=s)
     for name, summ in table.summary().items():
-        b, w = summ["best_patch"], summ["which_polyp"]
-        line = (f"{name:10s} best patch {b['patch_id']} sigma {b['sigma_mm']:.3f} mm "
-                f"(margin {b['margin'] or 0:.1%}, p {b['probability']:.2f})")
-        if w:
-            line += f"; polyp {w['polyp_id']} (patch {w['patch_id']}, rank {w['rank_among_all']})"
-        typer.echo(line)
+        typer.echo(f"{name:10s} {describe(summ)}")
     typer.echo(f"wrote {out}")

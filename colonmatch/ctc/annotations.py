@@ -35,12 +35,14 @@ class FoldAnnotation:
 
 @dataclasses.dataclass(frozen=True)
 class Annotations:
-    """What is known about a CT: polyps always; folds and centreline (K, 3) only from phantoms."""
+    """What is known about a CT: polyps always; folds, centreline (K, 3) and the polyp the
+    OC sweep looks at (``target_polyp_id``) only from phantoms."""
 
     polyps: tuple[PolypAnnotation, ...]
     folds: tuple[FoldAnnotation, ...] = ()
     centerline_mm: np.ndarray | None = None
     source: str | None = None
+    target_polyp_id: int | None = None
 
 
 def read_annotations(path: str | Path) -> Annotations:
@@ -97,7 +99,11 @@ def _read_truth(path: Path) -> Annotations:
         if centerline.ndim != 2 or centerline.shape[1] != 3 or len(centerline) < 2:
             raise InputError(path, f"centerline_mm must be (K, 3), got shape {centerline.shape}")
     _check_unique(polyps, path)
-    return Annotations(tuple(polyps), tuple(folds), centerline, str(path))
+    target = d.get("target_polyp_id")
+    if target is not None and (isinstance(target, bool) or not isinstance(target, int)
+                               or target not in {p.polyp_id for p in polyps}):
+        raise InputError(path, f"target_polyp_id {target!r} is not one of the polyps' ids")
+    return Annotations(tuple(polyps), tuple(folds), centerline, str(path), target)
 
 
 def _read_csv(path: Path) -> Annotations:

@@ -33,7 +33,7 @@ from colonmatch.recon.tracking import (
 
 @dataclasses.dataclass(frozen=True)
 class ReconSettings:
-    """All reconstruction settings; defaults are the paper's configuration.
+    """All reconstruction settings; defaults are the paper's configuration, but for the cost.
 
     Attributes:
         ref_stride: a depth map every ``ref_stride`` frames.
@@ -43,7 +43,9 @@ class ReconSettings:
 
     frames: FrameSettings = FrameSettings()
     tracking: TrackingSettings = TrackingSettings()
-    sweep: SweepSettings = SweepSettings()
+    # ZNCC, not the paper's variance (eq. 1-2): the scope's light moves with it, so brightness
+    # changes between views and the variance fails (paper phantom: 0.26 vs 0.95 mm median).
+    sweep: SweepSettings = SweepSettings(cost="zncc")
     fusion: FusionSettings = FusionSettings()
     ref_stride: int = 4
     depth_margin: float = 1.3

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import json
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -71,26 +70,24 @@ def _rescore_one(job: BatchJob, methods: tuple[str, ...]) -> dict:
 
 def rows_of(result_dir: Path, case: str, poses: str) -> list[dict]:
     """Table rows of one finished result folder (one per method)."""
-    figs = json.loads((result_dir / "paper_figures.json").read_text())
-    summary = json.loads((result_dir / "score" / "summary.json").read_text())["methods"]
-    truth_polyp = None
-    run = json.loads((result_dir / "run.json").read_text())
-    truth_path = run["inputs"].get("truth")
-    if truth_path and Path(truth_path).is_file():
-        truth_polyp = json.loads(Path(truth_path).read_text()).get("target_polyp_id")
+    from colonmatch.scoring import load_paper_figures, load_run_record, load_summary, target_polyp
+
+    summary = load_summary(result_dir / "score")
+    truth_polyp = target_polyp(load_run_record(result_dir).truth)
     out = []
-    for f in figs:
-        s = summary[f["method"]]
-        which = s.get("which_polyp") or {}
+    for f in load_paper_figures(result_dir):
+        s = summary[f.method]
+        which = s.which_polyp
         out.append({
-            "case": case, "poses": poses, "method": f["method"], "best_patch": f["best_patch"],
-            "best_label": f["best_label"], "correct_polyp": truth_polyp,
-            "correct_patch": f["correct_patch"], "correct_rank": f["correct_rank"],
-            "top1": int(f["correct_rank"] == 1) if f["correct_rank"] else 0,
-            "top5": int(f["correct_rank"] is not None and f["correct_rank"] <= 5),
-            "top1_reported": int(which.get("polyp_id") == truth_polyp) if truth_polyp else "",
-            "sigma_correct_mm": f["sigma_correct_mm"], "ratio_nearest_wrong_polyp": f["ratio_other_polyp"],
-            "time_s": round(s["time_s"], 2), "status": "ok",
+            "case": case, "poses": poses, "method": f.method, "best_patch": f.best_patch,
+            "best_label": f.best_label, "correct_polyp": truth_polyp,
+            "correct_patch": f.correct_patch, "correct_rank": f.correct_rank,
+            "top1": int(f.correct_rank == 1),
+            "top5": int(f.correct_rank is not None and f.correct_rank <= 5),
+            "top1_reported": (int(which is not None and which.polyp_id == truth_polyp)
+                              if truth_polyp is not None else ""),
+            "sigma_correct_mm": f.sigma_correct_mm, "ratio_nearest_wrong_polyp": f.ratio_other_polyp,
+            "time_s": round(s.time_s, 2), "status": "ok",
         })
     return out
 

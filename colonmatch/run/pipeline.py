@@ -1,7 +1,9 @@
-"""`run_case`: frames → reconstruction → CTC patches → scoring with every method → report.
+"""`run_case`: CTC patches → OC reconstruction → crop to the view → scoring → report.
 
-Reads like the pipeline it runs: one stage per step, each through its own entry function, the
-resolved settings and per-stage timings saved next to the results (``run.json``).
+Reads like the pipeline it runs: one stage per step, each through its own entry function and
+its own writer, the resolved settings and per-stage timings saved next to the results
+(``run.json``). ``colonmatch ctc``, ``reconstruct``, ``crop`` and ``score`` run the same
+stages one by one and give the same ``scores.csv``.
 """
 
 from __future__ import annotations
@@ -13,8 +15,8 @@ from pathlib import Path
 
 from colonmatch.ctc import CTCSettings
 from colonmatch.io.atomic import atomic_dir
-from colonmatch.recon import ReconSettings, SweepSettings
-from colonmatch.recon.roi import ROISettings
+from colonmatch.recon import ReconSettings
+from colonmatch.recon.crop import CropSettings
 from colonmatch.registration.settings import ScoreSettings, resolve_score_settings
 from colonmatch.run.case import find_case
 
@@ -28,10 +30,8 @@ class RunSettings:
     poses: str = "auto"                 # auto | track | gt | path to a TUM file
     methods: tuple[str, ...] = RUN_METHODS
     ctc: CTCSettings = CTCSettings()
-    # ZNCC, not the paper's variance cost: the scope's light moves with it, so brightness
-    # changes between views (paper phantom: 0.26 vs 0.95 mm median error, issue 4's note).
-    recon: ReconSettings = ReconSettings(sweep=SweepSettings(cost="zncc"))
-    roi: ROISettings = ROISettings()
+    recon: ReconSettings = ReconSettings()
+    crop: CropSettings = CropSettings()
     score: ScoreSettings = ScoreSettings()
     # Given poses (EM tracker, SLAM with scale, ground truth) are in mm: then the registration
     # keeps scale 1, which separates patches far better than a free scale. Tracked poses from
@@ -39,84 +39,103 @@ class RunSettings:
     metric_scale: str = "auto"          # auto | yes | no
 
 
+def is_metric(settings: RunSettings, *, poses_given: bool) -> bool:
+    """The run's scale rule: given poses are metric unless the settings say otherwise."""
+    if settings.metric_scale != "auto":
+        return settings.metric_scale == "yes"
+    return poses_given
+
+
 @dataclasses.dataclass(frozen=True)
 class RunResult:
     out_dir: Path
     timings_s: dict
-    summary: dict                       # score summary per method
+    summary: dict                       # method → MethodSummary
+    figures: tuple                      # PaperFigures per method
     report_md: Path
 
 
 def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings = RunSettings(),
-             overwrite: bool = False, echo=print, display_dir: str | Path | None = None,
-             display_case: str | Path | None = None) -> RunResult:
+             overwrite: bool = False, echo=print) -> RunResult:
     """The whole pipeline on one case folder; writes ``out_dir`` atomically.
 
-    ``out_dir`` gets ``ctc/``, ``recon/``, ``score/``, ``report.md``, ``report.html``,
-    ``figures/`` and ``run.json``. ``display_dir`` / ``display_case`` are the names the
-    report shows, when the caller writes through a temporary folder of its own.
+    ``out_dir`` gets ``ctc/``, ``recon/``, ``crop/``, ``score/``, ``report.md``,
+    ``report.html``, ``figures/``, ``paper_figures.json`` and ``run.json``.
     """
+    import numpy as np
+
     from colonmatch.ctc import extract_ctc
+    from colonmatch.ctc.annotations import read_annotations
     from colonmatch.recon import reconstruct
+    from colonmatch.recon.crop import crop_to_dir
+    from colonmatch.registration.methods import get_method
     from colonmatch.run.report import write_report
-    from colonmatch.scoring import score_to_dir
+    from colonmatch.scoring import (
+        RunRecord,
+        paper_figures,
+        score_to_dir,
+        target_polyp,
+        write_paper_figures,
+        write_run_record,
+    )
 
     case = find_case(case_dir, poses=settings.poses)
-    from colonmatch.registration.methods import get_method
-
     for m in settings.methods:       # unknown names fail before any work
         get_method(m)
+    metric = is_metric(settings, poses_given=case.poses is not None)
+    out_dir = Path(out_dir)
     timings: dict[str, float] = {}
     with atomic_dir(out_dir, overwrite=overwrite) as tmp:
         # 1. CT colonography: lumen, wall mesh and labelled patches.
-        echo(f"[1/4] CTC patches from {case.ct.name}")
+        echo(f"[1/5] CTC patches from {case.ct.name}")
         t = time.perf_counter()
         ctc = extract_ctc(case.ct, tmp / "ctc", settings=settings.ctc, annotations=case.annotations)
         timings["ctc"] = time.perf_counter() - t
         echo(f"      {len(ctc.patches)} patches, lumen {ctc.lumen_volume_ml:.0f} ml, {timings['ctc']:.1f} s")
         # 2. OC reconstruction: plane sweep over the video, fused into one cloud.
         pose_note = case.poses.name if case.poses else "tracked from the frames"
-        echo(f"[2/4] OC reconstruction of {case.frames.name} (poses: {pose_note})")
+        echo(f"[2/5] OC reconstruction of {case.frames.name} (poses: {pose_note})")
         t = time.perf_counter()
         recon = reconstruct(case.frames, case.intrinsics, tmp / "recon", poses=case.poses,
                             settings=settings.recon)
         timings["reconstruct"] = time.perf_counter() - t
         echo(f"      {len(recon.cloud.points)} points, {timings['reconstruct']:.1f} s")
-        # 2b. The OC view around the polyp: the region the sweep fixates, thinned.
-        import open3d as o3d
-
-        from colonmatch.recon.roi import crop_to_roi
-
-        metric = settings.metric_scale == "yes" or (settings.metric_scale == "auto" and not recon.tracked)
-        roi_cloud, roi = crop_to_roi(recon.cloud, recon.T_world_cam, settings=settings.roi,
-                                     radius=ctc.patches.radius_mm if metric else None)
-        o3d.io.write_point_cloud(str(tmp / "recon" / "cloud_roi.ply"), roi_cloud)
-        (tmp / "recon" / "roi.json").write_text(json.dumps(
-            {"fixation_world": roi.fixation_world.tolist(), "radius": roi.radius,
-             "camera_distance": roi.camera_distance, "n_points": roi.n_points}, indent=2) + "\n")
-        echo(f"      OC view around the fixated point: {roi.n_points} points within {roi.radius:.3g}")
-        # 3. Scoring: every method against every patch.
-        score_settings = resolve_score_settings(settings.score, metric=metric)
-        echo(f"[3/4] scoring {len(ctc.patches)} patches with {', '.join(settings.methods)} "
+        # 3. The OC view around the polyp: the region the sweep fixates, as wide as a CTC
+        #    patch when the cloud is in mm.
+        t = time.perf_counter()
+        #    Cropped from the files `reconstruct` wrote, as `colonmatch crop` does.
+        view = crop_to_dir(tmp / "recon", tmp / "crop", settings=settings.crop,
+                           radius=ctc.patches.radius_mm if metric else None)
+        timings["crop"] = time.perf_counter() - t
+        echo(f"[3/5] OC view around the fixated point: {view.n_points} points within "
+             f"{view.radius:.3g}")
+        # 4. Scoring: every method against every patch.
+        echo(f"[4/5] scoring {len(ctc.patches)} patches with {', '.join(settings.methods)} "
              f"({'scale fixed: metric poses' if metric else 'scale estimated: tracked poses'})")
         t = time.perf_counter()
-        table = score_to_dir(tmp / "recon" / "cloud_roi.ply", tmp / "ctc", tmp / "score",
-                             methods=settings.methods, settings=score_settings)
+        table = score_to_dir(tmp / "crop" / "cloud.ply", tmp / "ctc", tmp / "score",
+                             methods=settings.methods,
+                             settings=resolve_score_settings(settings.score, metric=metric))
         timings["score"] = time.perf_counter() - t
         for m in table.methods:
-            timings[f"score:{m.method}"] = m.time_s
-        summary = table.summary()
-        # 4. Report: the paper's Table 1 and Fig. 5-6, timings, how to open the viewer.
-        echo("[4/4] report")
+            timings[f"score:{m.name}"] = m.time_s
+        # 5. Report: the paper's Table 1 and Fig. 5-6, timings, how to open the viewer.
+        echo("[5/5] report")
         t = time.perf_counter()
+        figures = paper_figures(table, target_polyp(case.truth))
+        write_paper_figures(tmp, figures)
+        diameters = ({p.polyp_id: p.diameter_mm for p in read_annotations(case.annotations).polyps}
+                     if case.annotations else {})
         timings["report"] = 0.0          # the report's own table lists it; measured below
-        report = write_report(tmp, table=table, ctc=ctc, recon=recon, case=case, timings=timings,
-                              final_dir=Path(display_dir or out_dir),
-                              case_name=str(display_case or case.root))
+        report = write_report(tmp, table=table, figures=figures,
+                              cloud_world=np.asarray(recon.cloud.points),
+                              T_world_cam=recon.T_world_cam, timings=timings, final_dir=out_dir,
+                              case_name=str(case.root), diameters=diameters)
         timings["report"] = time.perf_counter() - t
-        resolved = {"case": str(Path(case_dir).resolve()), "inputs": {
-            k: (str(v) if v is not None else None) for k, v in dataclasses.asdict(case).items()},
-            "settings": json.loads(json.dumps(dataclasses.asdict(settings), default=str)),
-            "timings_s": timings}
-        (tmp / "run.json").write_text(json.dumps(resolved, indent=2) + "\n")
-    return RunResult(Path(out_dir), timings, summary, Path(out_dir) / report.name)
+        write_run_record(tmp, RunRecord(
+            case=str(Path(case_dir).resolve()),
+            inputs={k: (str(v) if v is not None else None)
+                    for k, v in dataclasses.asdict(case).items()},
+            metric=metric, settings=json.loads(json.dumps(dataclasses.asdict(settings), default=str)),
+            timings_s=timings))
+    return RunResult(out_dir, timings, table.summary(), figures, out_dir / report.name)

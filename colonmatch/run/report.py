@@ -5,45 +5,10 @@ Markdown for reading in a repository, HTML for a browser, PNG figures with matpl
 
 from __future__ import annotations
 
-import dataclasses
 import html
-import json
 from pathlib import Path
 
 import numpy as np
-
-
-@dataclasses.dataclass(frozen=True)
-class PaperFigures:
-    """The paper's yardsticks for one method (Roth et al. 2014, Table 1 and Sec. 3.4)."""
-
-    method: str
-    best_patch: int
-    best_label: str
-    correct_patch: int | None
-    correct_rank: int | None
-    sigma_correct_mm: float | None
-    polyp_sigma_mm: dict                 # polyp id → sigma at its patch
-    polyp_ratio: dict                    # polyp id → sigma / sigma at the correct polyp
-    ratio_other_polyp: float | None      # min over wrong polyps of sigma / sigma_correct
-
-
-def paper_figures(table, polyp_patches: dict[int, int], correct_polyp: int | None) -> list[PaperFigures]:
-    out = []
-    for m in table.methods:
-        sig, rank = m.sigma, m.rank
-        best = int(np.argmin(sig))
-        cp = polyp_patches.get(correct_polyp) if correct_polyp is not None else None
-        ps = {pid: float(sig[i]) for pid, i in polyp_patches.items()}
-        ratio = {pid: (s / sig[cp] if cp is not None else None) for pid, s in ps.items()}
-        others = [r for pid, r in ratio.items() if pid != correct_polyp and r is not None]
-        out.append(PaperFigures(
-            method=m.method, best_patch=best, best_label=str(table.labels[best]),
-            correct_patch=cp, correct_rank=int(rank[cp]) if cp is not None else None,
-            sigma_correct_mm=float(sig[cp]) if cp is not None else None,
-            polyp_sigma_mm=ps, polyp_ratio=ratio,
-            ratio_other_polyp=min(others) if others else None))
-    return out
 
 
 def _fig6(table, m, polyp_patches, correct_patch, path: Path) -> None:
@@ -64,7 +29,7 @@ def _fig6(table, m, polyp_patches, correct_patch, path: Path) -> None:
     ax.set_xlabel("patch")
     ax.set_ylabel("σ (mm)")
     ax.set_yscale("log")
-    ax.set_title(f"{m.method}: σ over all {len(sig)} surface structures (cf. the paper's Fig. 6)")
+    ax.set_title(f"{m.name}: σ over all {len(sig)} surface structures (cf. the paper's Fig. 6)")
     ax.legend(fontsize=8, loc="upper right")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
@@ -97,29 +62,34 @@ def _fig5(cloud_pts: np.ndarray, T_world_cam: np.ndarray, path: Path) -> None:
     plt.close(fig)
 
 
-def write_report(out: Path, *, table, ctc, recon, case, timings: dict, final_dir: Path,
-                 case_name: str | None = None) -> Path:
-    """Write report.md, report.html and figures/ into ``out``; returns the Markdown path."""
+def write_report(out: Path, *, table, figures, cloud_world: np.ndarray, T_world_cam: np.ndarray,
+                 timings: dict, final_dir: Path, case_name: str,
+                 diameters: dict[int, float]) -> Path:
+    """Write report.md, report.html and figures/ into ``out``; returns the Markdown path.
+
+    Args:
+        table: the :class:`ScoreTable`; figures: its :func:`paper_figures`.
+        cloud_world: (N, 3) the fused OC cloud; T_world_cam: (F, 4, 4) the sweep's poses.
+        diameters: polyp id → diameter in mm, where reported.
+    """
     figs = out / "figures"
     figs.mkdir(exist_ok=True)
-    polyp_patches = {p.polyp_id: p.patch_id for p in ctc.polyps}
-    truth = json.loads(Path(case.truth).read_text()) if case.truth else None
-    correct = truth.get("target_polyp_id") if truth else None
-    diam = {p["id"]: p["diameter_mm"] for p in truth["polyps"]} if truth else {}
-    figures = paper_figures(table, polyp_patches, correct)
+    ids = np.asarray(table.polyp_ids)
+    polyp_patches = {int(ids[i]): int(i) for i in np.flatnonzero(ids >= 0)}
+    diam = diameters
     for m, f in zip(table.methods, figures, strict=True):
-        _fig6(table, m, polyp_patches, f.correct_patch, figs / f"fig6_sigma_{m.method}.png")
-    _fig5(np.asarray(recon.cloud.points), recon.T_world_cam, figs / "fig5_reconstruction.png")
+        _fig6(table, m, polyp_patches, f.correct_patch, figs / f"fig6_sigma_{m.name}.png")
+    _fig5(cloud_world, T_world_cam, figs / "fig5_reconstruction.png")
 
     def name(pid):
         return f"{diam[pid]:g} mm polyp (id {pid})" if pid in diam else f"polyp {pid}"
 
-    lines = ["# colonmatch report", "", f"Case: `{case_name or case.root}`", ""]
+    lines = ["# colonmatch report", "", f"Case: `{case_name}`", ""]
     lines += ["## Which CTC structure is the OC view?", "",
               "| method | best patch | label | correct polyp's rank | σ at correct (mm) | "
               "σ at nearest wrong polyp / σ at correct | time (s) |", "|---|---|---|---|---|---|---|"]
     for m, f in zip(table.methods, figures, strict=True):
-        lines.append(f"| {m.method} | {f.best_patch} | {f.best_label} | {f.correct_rank} | "
+        lines.append(f"| {m.name} | {f.best_patch} | {f.best_label} | {f.correct_rank} | "
                      f"{_fmt(f.sigma_correct_mm)} | {_fmt(f.ratio_other_polyp, 2)} | {m.time_s:.1f} |")
     lines += ["", "## Table 1 of the paper: σ at each CTC polyp for the OC reconstruction", ""]
     pids = sorted(polyp_patches)
@@ -134,18 +104,17 @@ def write_report(out: Path, *, table, ctc, recon, case, timings: dict, final_dir
     lines += ["## Top 5 patches per method", ""]
     for m in table.methods:
         order = np.argsort(m.sigma)[:5]
-        lines.append(f"- **{m.method}**: " + ", ".join(
+        lines.append(f"- **{m.name}**: " + ", ".join(
             f"{i} ({table.labels[i]}{' ' + str(table.polyp_ids[i]) if table.polyp_ids[i] >= 0 else ''}, "
             f"σ {m.sigma[i]:.3g})" for i in order))
     lines += ["", "## Figures", "", "![reconstruction](figures/fig5_reconstruction.png)", ""]
-    lines += [f"![sigma {m.method}](figures/fig6_sigma_{m.method}.png)" for m in table.methods]
+    lines += [f"![sigma {m.name}](figures/fig6_sigma_{m.name}.png)" for m in table.methods]
     lines += ["", "## Timings", "", "| stage | seconds |", "|---|---|"]
     lines += [f"| {k} | {v:.1f} |" for k, v in timings.items()]
     lines += ["", "## Review in the browser", "", f"    colonmatch view {final_dir}", ""]
     md = out / "report.md"
     md.write_text("\n".join(lines) + "\n")
     (out / "report.html").write_text(_to_html(lines))
-    (out / "paper_figures.json").write_text(json.dumps([dataclasses.asdict(f) for f in figures], indent=2))
     return md
 
 

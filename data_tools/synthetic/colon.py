@@ -160,7 +160,7 @@ def cut_oc_view(mesh, center: np.ndarray, normal: np.ndarray, *, seed: int,
     """
     import open3d as o3d
 
-    from colonmatch.recon.roi import geodesic_from
+    from colonmatch.recon.crop import geodesic_from
     from colonmatch.registration.init import axis_rotation
     from colonmatch.transforms import apply_T, look_at
 
@@ -186,7 +186,7 @@ def cut_oc_view(mesh, center: np.ndarray, normal: np.ndarray, *, seed: int,
     Nrm = ans["primitive_normals"].numpy()[ok]
     Nrm *= -np.sign((Nrm * dirs[ok]).sum(1))[:, None]       # towards the camera
     if geodesic:
-        # What the run keeps of a reconstruction (colonmatch.recon.roi): a geodesic disc
+        # What the run keeps of a reconstruction (colonmatch.recon.crop): a geodesic disc
         # around the polyp's top, the wall point on the normal through ``center``.
         ray = np.concatenate([center - normal, normal])[None].astype(np.float32)
         t_top = float(scene.cast_rays(o3d.core.Tensor(ray))["t_hit"].numpy()[0])

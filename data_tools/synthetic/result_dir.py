@@ -9,7 +9,6 @@ no other stage of the pipeline.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 from pathlib import Path
@@ -80,7 +79,7 @@ def make_result_dir(out: str | Path, *, n_patches: int = 40, n_theta: int = 64, 
     scale = 1.3
     T = np.stack([_patch_frame(centers[k], normals[k], scale) for k in range(n_patches)])
     transforms = {m: T for m in methods}
-    _write_scores(out / "score", methods, centers, labels, polyp_ids, transforms, best)
+    _write_scores(out / "score", methods, centers, labels, polyp_ids, transforms)
     write_ply(out / "recon" / "cloud.ply", cloud, None, None,
               colors=np.tile(np.array([[230, 120, 90]], np.uint8), (len(cloud), 1)))
 
@@ -96,7 +95,8 @@ def make_result_dir(out: str | Path, *, n_patches: int = 40, n_theta: int = 64, 
     (out / "recon" / "reconstruction.json").write_text(json.dumps({"intrinsics": intr}))
     if frames:
         _write_frames(out / "recon" / "frames", n_frames, 64, 48)
-    truth = {"polyps": [{"id": 1, "diameter_mm": 15.0}, {"id": 2, "diameter_mm": 8.0}],
+    truth = {"polyps": [{"id": pid, "diameter_mm": d, "base_center": centers[polyp_patches[pid]].tolist()}
+                        for pid, d in ((1, 15.0), (2, 8.0))],
              "target_polyp_id": 1}
     (out / "truth.json").write_text(json.dumps(truth))
     return SyntheticResult(out, len(V), n_patches, polyp_patches, best)
@@ -154,24 +154,16 @@ def _write_patches(ctc: Path, centers, normals, labels, polyp_ids, rng) -> None:
     (ctc / "patches.csv").write_text("\n".join(lines) + "\n")
 
 
-def _write_scores(score: Path, methods, centers, labels, polyp_ids, transforms, best) -> None:
-    cols = ["patch_id", "method", "sigma", "rank", "sigma_over_min", "cx", "cy", "cz", "label",
-            "polyp_id", "fitness", "time_s"]
-    with open(score / "scores.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(cols)
-        for m, sig in methods.items():
-            rank = np.empty(len(sig), int)
-            rank[np.argsort(sig, kind="stable")] = np.arange(1, len(sig) + 1)
-            for k, s in enumerate(sig):
-                c = centers[k]
-                w.writerow([k, m, f"{s:.6g}", rank[k], f"{s / sig.min():.6g}", f"{c[0]:.4f}",
-                            f"{c[1]:.4f}", f"{c[2]:.4f}", labels[k], polyp_ids[k], "0.9", "0.01"])
-    np.savez_compressed(score / "transforms.npz", **transforms)
-    summary = {"methods": {m: {"sigma_min_mm": float(sig.min()),
-                               "best_patch": {"patch_id": best[m], "sigma_mm": float(sig.min())}}
-                           for m, sig in methods.items()}}
-    (score / "summary.json").write_text(json.dumps(summary, indent=2))
+def _write_scores(score: Path, methods, centers, labels, polyp_ids, transforms) -> None:
+    from colonmatch.scoring.store import MethodScores, ScoreTable, write_score_dir
+
+    table = ScoreTable(
+        tuple(MethodScores(m, sigma=np.asarray(sig, float), fitness=np.full(len(sig), 0.9),
+                           T_ct_oc=transforms.get(m), time_s=0.01 * len(sig))
+              for m, sig in methods.items()),
+        np.asarray(centers, float), np.asarray(labels, "<U8"), np.asarray(polyp_ids, np.int64),
+        {m: {} for m in methods})
+    write_score_dir(score, table)
 
 
 def _write_frames(folder: Path, n: int, w: int, h: int) -> None:

@@ -1,4 +1,4 @@
-"""Small synthetic CT volumes with an analytic wall, for the CTC tests (no tests in here).
+"""Small synthetic CT volumes with an analytic wall, for the CTC stage's tests.
 
 A torus of air (the colon) in soft tissue, inside a body cylinder with air outside it, with a
 spherical polyp on the outer wall, an optional fold ridge, and an air bubble elsewhere in the
@@ -64,6 +64,7 @@ class Torus:
 
 
 def rotation(axis, angle_rad: float) -> np.ndarray:
+    """(3, 3) rotation by ``angle_rad`` about ``axis`` (Rodrigues)."""
     a = np.asarray(axis, float) / np.linalg.norm(axis)
     K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
     return np.eye(3) + np.sin(angle_rad) * K + (1 - np.cos(angle_rad)) * K @ K
