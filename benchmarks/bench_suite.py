@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -43,6 +42,8 @@ def make_cases(out: Path, n: int, negatives: int, size: str, frames: int) -> lis
 
 
 def summarise(table: Path, batch_dir: Path) -> None:
+    from colonmatch.scoring import load_run_record, load_summary
+
     rows = list(csv.DictReader(open(table)))
     ok = [r for r in rows if r["status"] == "ok"]
     failed = [r for r in rows if r["status"] != "ok"]
@@ -72,8 +73,8 @@ def summarise(table: Path, batch_dir: Path) -> None:
         for (p, m), rs in sorted(ng.items()):
             probs = []
             for r in rs:
-                s = json.loads((batch_dir / "cases" / f"{r['case']}__{p}" / "score" / "summary.json").read_text())
-                probs.append((s["methods"][m].get("which_polyp") or {}).get("probability", float("nan")))
+                which = load_summary(batch_dir / "cases" / f"{r['case']}__{p}" / "score")[m].which_polyp
+                probs.append(which.probability if which else float("nan"))
             refused = np.mean([r["best_label"] != "polyp" for r in rs])
             print(f"  {p:5s} {m:10s} refused {refused:.0%}, p(best polyp) median {np.nanmedian(probs):.2f}")
     print("\nFailures:")
@@ -85,7 +86,7 @@ def summarise(table: Path, batch_dir: Path) -> None:
                   f"best patch {r['best_patch']} ({r['best_label']})")
     stages = defaultdict(list)
     for d in (batch_dir / "cases").glob("*/run.json"):
-        for k, v in json.loads(d.read_text())["timings_s"].items():
+        for k, v in load_run_record(d.parent).timings_s.items():
             stages[k].append(v)
     print("\nTime per case by stage (median s): " + ", ".join(
         f"{k} {np.median(v):.1f}" for k, v in sorted(stages.items())))

@@ -343,8 +343,12 @@ def test_frames_come_from_the_source_video_when_no_images(result, tmp_path):
     for k in range(6):
         w.write(np.full((48, 64, 3), 40 * k, np.uint8))
     w.release()
-    info = {"intrinsics": {"width": 64, "height": 48, "fy": 40.0}, "source": str(video)}
-    (r / "recon" / "reconstruction.json").write_text(__import__("json").dumps(info))
+    import dataclasses
+
+    from colonmatch.recon.record import load_recon_record, write_recon_record
+
+    write_recon_record(r / "recon", dataclasses.replace(load_recon_record(r / "recon"),
+                                                        source=str(video)))
     d = load_result(r)
     assert d.camera.frames == () and d.camera.video == video
     from viewer.cameras import OcCameras

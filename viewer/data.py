@@ -240,21 +240,24 @@ def _read_camera(paths: ResultPaths, notes: list[str]) -> Camera | None:
         notes.append("no recon/poses.txt: the OC cameras are not shown")
         return None
     _, T = read_tum(poses)
-    fov, aspect, width = None, 4 / 3, None
-    info = _read_json(paths.recon / "reconstruction.json", notes)
-    intr = info.get("intrinsics") if isinstance(info, dict) else None
-    if isinstance(intr, dict) and {"height", "width", "fy"} <= set(intr):
-        fov = float(2 * np.arctan2(intr["height"] / 2, intr["fy"]))
-        aspect, width = intr["width"] / intr["height"], intr["width"]
-    info = info if isinstance(info, dict) else {}
-    frames = _find_frames(paths, len(T), info)
-    del width
-    video = None if frames else _find_video(info, len(T))
+    from colonmatch.recon.record import RECORD_FILE, load_recon_record
+
+    fov, aspect, source = None, 4 / 3, None
+    if (paths.recon / RECORD_FILE).is_file():
+        info = load_recon_record(paths.recon)
+        k = info.intrinsics
+        fov, aspect, source = float(2 * np.arctan2(k.height / 2, k.fy)), k.width / k.height, info.source
+    else:
+        notes.append(f"no {RECORD_FILE}: the OC cameras are drawn without their field of view")
+    frames = _find_frames(paths, len(T), source)
+    video = None if frames else _find_video(source, len(T))
     return Camera(T, fov, aspect, frames, video)
 
 
-def _find_video(info: dict, n: int) -> Path | None:
-    source = Path(str(info.get("source", "")))
+def _find_video(source: str | None, n: int) -> Path | None:
+    if source is None:
+        return None
+    source = Path(source)
     if not source.is_file() or source.suffix.lower() not in (".mp4", ".avi", ".mov", ".mkv"):
         return None
     import cv2
@@ -267,10 +270,9 @@ def _find_video(info: dict, n: int) -> Path | None:
     return source if count == n else None
 
 
-def _find_frames(paths: ResultPaths, n: int, info: dict) -> tuple[Path, ...]:
+def _find_frames(paths: ResultPaths, n: int, source: str | None) -> tuple[Path, ...]:
     """Frame images for the N poses: recon/frames/, the result's frames/, or the case's."""
     candidates = [paths.recon / "frames", paths.root / "frames"]
-    source = info.get("source")
     if source:
         candidates.append(Path(source))
     case = _case_dir(paths)

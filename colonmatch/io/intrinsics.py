@@ -70,6 +70,14 @@ def read_intrinsics(path: str | Path) -> Intrinsics:
         d = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise InputError(path, f"not valid JSON ({exc})") from None
+    return intrinsics_from_json(d, source=path)
+
+
+def intrinsics_from_json(d, *, source: str | Path) -> Intrinsics:
+    """The Intrinsics of a parsed intrinsics JSON object; InputError naming ``source``."""
+    path = source
+    if not isinstance(d, dict):
+        raise InputError(path, f"expected a JSON object, got {type(d).__name__}")
     missing = [k for k in ("width", "height", "fx", "fy", "cx", "cy") if k not in d]
     if missing:
         raise InputError(path, f"missing field(s) {', '.join(missing)}")

@@ -105,22 +105,23 @@ def evaluate_case(case_dir, rec_dir, *, around_mm: float = 15.0) -> dict:
     Tracked (scale-free) poses are first aligned to the truth by a similarity on the
     trajectory (Umeyama); the cloud moves with them.
     """
-    import json
     from pathlib import Path
 
     import open3d as o3d
 
+    from colonmatch.ctc.annotations import read_annotations
     from colonmatch.io.trajectory import read_tum
+    from colonmatch.recon.record import load_recon_record
 
     case_dir, rec_dir = Path(case_dir), Path(rec_dir)
-    truth = json.loads((case_dir / "truth.json").read_text())
-    info = json.loads((rec_dir / "reconstruction.json").read_text())
-    polyp = next(p for p in truth["polyps"] if p["id"] == truth["target_polyp_id"])
+    truth = read_annotations(case_dir / "truth.json")
+    info = load_recon_record(rec_dir)
+    polyp = next(p for p in truth.polyps if p.polyp_id == truth.target_polyp_id)
     _, T_gt = read_tum(case_dir / "trajectory_gt.txt")
     _, T_est = read_tum(rec_dir / "poses.txt")
     P = np.asarray(o3d.io.read_point_cloud(str(rec_dir / "cloud.ply")).points)
-    out = {"poses": info["poses"], "cost": info["settings"]["sweep"]["cost"]}
-    if info["poses"] == "tracked":
+    out = {"poses": info.poses, "cost": info.settings["sweep"]["cost"]}
+    if info.tracked:
         S = align_trajectory(T_est, T_gt)
         P = P @ S[:3, :3].T + S[:3, 3]
         ate, path = absolute_trajectory_error(T_est, T_gt)
@@ -128,15 +129,15 @@ def evaluate_case(case_dir, rec_dir, *, around_mm: float = 15.0) -> dict:
     mesh = o3d.io.read_triangle_mesh(str(case_dir / "phantom.stl"))
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
-    seen = seen_wall_points(case_dir, info["reference_frames"], around_mm=around_mm,
-                            centre=polyp["base_center"])
+    seen = seen_wall_points(case_dir, list(info.reference_frames), around_mm=around_mm,
+                            centre=polyp.center_mm)
     acc = wall_accuracy(P, scene, seen)
-    near = np.linalg.norm(P - np.asarray(polyp["base_center"]), axis=1) <= around_mm
+    near = np.linalg.norm(P - polyp.center_mm, axis=1) <= around_mm
     acc_near = wall_accuracy(P[near], scene, seen) if near.sum() > 10 else None
     out.update(dataclasses.asdict(acc))
     if acc_near is not None:
         out.update(near_polyp_median_mm=acc_near.median_mm, near_polyp_p90_mm=acc_near.p90_mm)
-    out["timings_s"] = info["timings_s"]
+    out["timings_s"] = info.timings_s
     return out
 
 

@@ -23,6 +23,7 @@ from colonmatch.recon.planesweep import (
     plane_sweep,
     sweep_operands,
 )
+from colonmatch.recon.record import ReconRecord, write_recon_record
 from colonmatch.recon.tracking import (
     TrackingSettings,
     check_parallax,
@@ -183,19 +184,14 @@ def reconstruct(frames, intrinsics: Intrinsics | str | Path, out_dir: str | Path
         (tmp / "depth").mkdir()
         for r, d in depth.items():
             np.save(tmp / "depth" / f"{r:06d}.npy", d.astype(np.float32))
-        info = {
-            "source": fr.source,
-            "settings": dataclasses.asdict(settings),
-            "intrinsics": fr.intrinsics.to_json(),
-            "poses": "tracked" if poses is None else str(poses if isinstance(poses, (str, Path))
-                                                         else "given"),
-            "depth_range": list(depth_range),
-            "reference_frames": refs,
-            "n_points": len(fused.cloud.points),
-            "voxel_size": fused.voxel_size,
-            "timings_s": timings,
-        }
-        (tmp / "reconstruction.json").write_text(json.dumps(info, indent=2) + "\n")
+        write_recon_record(tmp, ReconRecord(
+            source=str(fr.source), intrinsics=fr.intrinsics,
+            poses="tracked" if poses is None else str(poses if isinstance(poses, (str, Path))
+                                                      else "given"),
+            depth_range=tuple(depth_range), reference_frames=tuple(refs),
+            n_points=len(fused.cloud.points), voxel_size=fused.voxel_size,
+            settings=json.loads(json.dumps(dataclasses.asdict(settings), default=str)),
+            timings_s=timings))
     return ReconResult(cloud=fused.cloud, T_world_cam=T_world_cam, depth=depth,
                        intrinsics=fr.intrinsics, depth_range=tuple(depth_range),
                        tracked=poses is None, timings_s=timings, out_dir=out_dir)

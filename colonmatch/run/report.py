@@ -103,7 +103,7 @@ def write_report(out: Path, *, table, figures, cloud_world: np.ndarray, T_world_
               "correct one, and the correct polyp is the global minimum over 370 structures.", ""]
     lines += ["## Top 5 patches per method", ""]
     for m in table.methods:
-        order = np.argsort(m.sigma)[:5]
+        order = m.top(5)
         lines.append(f"- **{m.name}**: " + ", ".join(
             f"{i} ({table.labels[i]}{' ' + str(table.polyp_ids[i]) if table.polyp_ids[i] >= 0 else ''}, "
             f"σ {m.sigma[i]:.3g})" for i in order))

@@ -84,15 +84,19 @@ def make_result_dir(out: str | Path, *, n_patches: int = 40, n_theta: int = 64, 
               colors=np.tile(np.array([[230, 120, 90]], np.uint8), (len(cloud), 1)))
 
     # Camera sweep in the OC frame: 20 mm in front of the cap, looking at it.
+    from colonmatch.io.intrinsics import Intrinsics
     from colonmatch.io.trajectory import write_tum
+    from colonmatch.recon.record import ReconRecord, write_recon_record
     from colonmatch.transforms import look_at
 
     eyes = np.column_stack([np.linspace(-4, 4, n_frames), np.zeros(n_frames), np.full(n_frames, 20.0)])
     T_oc_cam = np.stack([look_at(e, np.zeros(3), np.array([0, 1.0, 0])) for e in eyes])
     write_tum(out / "recon" / "poses.txt", np.arange(n_frames, dtype=float), T_oc_cam)
-    intr = {"width": 64, "height": 48, "fx": 40.0, "fy": 40.0, "cx": 31.5, "cy": 23.5,
-            "model": "pinhole", "dist": []}
-    (out / "recon" / "reconstruction.json").write_text(json.dumps({"intrinsics": intr}))
+    write_recon_record(out / "recon", ReconRecord(
+        source="frames", poses="tracked",
+        intrinsics=Intrinsics(width=64, height=48, fx=40.0, fy=40.0, cx=31.5, cy=23.5),
+        depth_range=(10.0, 40.0), reference_frames=tuple(range(n_frames)), n_points=len(cloud),
+        voxel_size=0.2, settings={}, timings_s={}))
     if frames:
         _write_frames(out / "recon" / "frames", n_frames, 64, 48)
     truth = {"polyps": [{"id": pid, "diameter_mm": d, "base_center": centers[polyp_patches[pid]].tolist()}

@@ -1,0 +1,66 @@
+"""``reconstruction.json``: what `reconstruct` did, written and read only here (docs/formats.md)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+from colonmatch.errors import InputError
+from colonmatch.io.intrinsics import Intrinsics, intrinsics_from_json
+
+RECORD_FILE = "reconstruction.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class ReconRecord:
+    """Attributes:
+        source: the frames' source (video file or image folder) as given.
+        poses: ``tracked``, ``given`` or the TUM file the poses came from.
+        intrinsics: the processed frames' pinhole intrinsics (field and resize applied).
+        depth_range: (near, far) of the sweep, in the poses' units.
+        reference_frames: frame indices that have a depth map.
+        n_points: points in cloud.ply.
+        voxel_size: the fusion's voxel, in the poses' units.
+        settings: the resolved ReconSettings (JSON).
+        timings_s: stage → seconds.
+    """
+
+    source: str
+    poses: str
+    intrinsics: Intrinsics
+    depth_range: tuple[float, float]
+    reference_frames: tuple[int, ...]
+    n_points: int
+    voxel_size: float
+    settings: dict
+    timings_s: dict
+
+    @property
+    def tracked(self) -> bool:
+        return self.poses == "tracked"
+
+
+def write_recon_record(folder: str | Path, record: ReconRecord) -> None:
+    d = dataclasses.asdict(record)
+    d["intrinsics"] = record.intrinsics.to_json()
+    (Path(folder) / RECORD_FILE).write_text(json.dumps(d, indent=2, default=str) + "\n")
+
+
+def load_recon_record(folder: str | Path) -> ReconRecord:
+    """Read ``folder/reconstruction.json``; InputError naming it when missing or corrupt."""
+    path = Path(folder) / RECORD_FILE
+    if not path.is_file():
+        raise InputError(path, "missing: not a reconstruction folder (run `colonmatch reconstruct`)")
+    try:
+        d = json.loads(path.read_text())
+        d["intrinsics"] = intrinsics_from_json(d["intrinsics"], source=f"{path} (intrinsics)")
+        d["depth_range"] = tuple(float(v) for v in d["depth_range"])
+        d["reference_frames"] = tuple(int(v) for v in d["reference_frames"])
+        return ReconRecord(**d)
+    except InputError:
+        raise
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(path, f"corrupt JSON ({exc})") from None
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(path, f"not a reconstruction record ({exc!r})") from None
