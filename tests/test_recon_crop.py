@@ -128,7 +128,7 @@ def test_load_crop_names_the_bad_file(tmp_path):
         load_crop(tmp_path / "c")
     (tmp_path / "c" / "crop.json").write_text(meta)
     (tmp_path / "c" / "cloud.ply").write_bytes(b"ply\ngarbage")
-    with pytest.raises(InputError, match=r"cloud\.ply: no points read"):
+    with pytest.raises(InputError, match=r"cloud\.ply: not a PLY file"):
         load_crop(tmp_path / "c")
     (tmp_path / "c" / "cloud.ply").unlink()
     with pytest.raises(InputError, match=r"cloud\.ply: missing"):

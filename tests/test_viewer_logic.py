@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from colonmatch.errors import InputError
+from colonmatch.io.ply import read_ply
 from data_tools.synthetic.result_dir import make_result_dir, write_ply
 from viewer.colors import ColorScale, colormap_lut, default_range, patch_interpolation
 from viewer.data import find_result, load_result
 from viewer.glb import mesh_glb, read_glb_json, srgb_to_linear
-from viewer.ply import read_ply
 
 
 @pytest.fixture(scope="module")

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from colonmatch.errors import InputError
+from colonmatch.io.ply import read_ply
 from colonmatch.scoring.store import MethodScores, load_score_dir
-from viewer.ply import read_ply
 
 __all__ = ["Camera", "MethodScores", "ResultData", "ResultPaths", "find_result", "load_result"]
 
@@ -150,7 +150,9 @@ def load_result(root: str | Path) -> ResultData:
     ply = read_ply(_need(paths.ctc / "colon.ply", "the CTC mesh"))
     if len(ply.faces) == 0:
         raise InputError(paths.ctc / "colon.ply", "the mesh has no triangles")
-    normals = ply.normals if ply.normals is not None else vertex_normals(ply.points, ply.faces)
+    vertices = ply.points.astype(np.float32)
+    normals = (ply.normals.astype(np.float32) if ply.normals is not None
+               else vertex_normals(vertices, ply.faces))
     patches = _load_patches(paths.ctc)
     P = len(patches.centers_mm)
     table = load_score_dir(paths.score, n_patches=P, notes=notes)
@@ -165,7 +167,7 @@ def load_result(root: str | Path) -> ResultData:
         camera = _read_camera(paths, notes)
     target, diameters = _read_truth(paths)
     return ResultData(
-        root=paths.root, vertices=ply.points, faces=ply.faces, vertex_normals=normals,
+        root=paths.root, vertices=vertices, faces=ply.faces, vertex_normals=normals,
         centers_mm=np.asarray(patches.centers_mm, float), normals=np.asarray(patches.normals, float),
         labels=np.asarray(patches.labels).astype(str), polyp_ids=np.asarray(patches.polyp_ids, np.int64),
         methods=methods, summary=summary, cloud_oc=cloud, cloud_colors=colors, camera=camera,
@@ -229,7 +231,7 @@ def _read_cloud(path: Path, notes: list[str]):
     ply = read_ply(path)
     if len(ply.points) == 0:
         raise InputError(path, "the OC cloud has no points")
-    return ply.points, ply.colors
+    return ply.points.astype(np.float32), ply.colors
 
 
 def _read_camera(paths: ResultPaths, notes: list[str]) -> Camera | None:

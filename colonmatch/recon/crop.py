@@ -197,7 +197,7 @@ def load_crop(folder: str | Path) -> CropResult:
     Raises:
         InputError: naming the folder or file when it is missing, unreadable or inconsistent.
     """
-    import open3d as o3d
+    from colonmatch.io.ply import read_ply, to_point_cloud
 
     folder = Path(folder)
     if not folder.is_dir():
@@ -225,7 +225,7 @@ def load_crop(folder: str | Path) -> CropResult:
                          "radius and camera_distance finite, radius positive")
     if rule not in RADIUS_RULES:
         raise InputError(meta_path, f"unknown radius_rule {rule!r}; valid: {', '.join(RADIUS_RULES)}")
-    cloud = o3d.io.read_point_cloud(str(cloud_path))
+    cloud = to_point_cloud(read_ply(cloud_path))
     pts = np.asarray(cloud.points)
     if len(pts) == 0:
         raise InputError(cloud_path, "no points read (empty, corrupt or not a point cloud)")
@@ -248,9 +248,8 @@ def crop_to_dir(recon_dir: str | Path, out_dir: str | Path, *,
         InputError: naming the input: a missing or bad reconstruction file, an ``out_dir``
             that exists (without ``overwrite``) or holds ``recon_dir``, too few points.
     """
-    import open3d as o3d
-
     from colonmatch.io.atomic import atomic_dir
+    from colonmatch.io.ply import read_ply, to_point_cloud
     from colonmatch.io.trajectory import read_tum
 
     recon_dir, out_dir = Path(recon_dir), Path(out_dir)
@@ -266,7 +265,7 @@ def crop_to_dir(recon_dir: str | Path, out_dir: str | Path, *,
         if not cloud_path.is_file():
             raise InputError(cloud_path, "missing: not a reconstruction folder")
         _, T_world_cam = read_tum(recon_dir / "poses.txt")
-        cloud = o3d.io.read_point_cloud(str(cloud_path))
+        cloud = to_point_cloud(read_ply(cloud_path))
         if len(cloud.points) == 0:
             raise InputError(cloud_path, "no points read (empty, corrupt or not a point cloud)")
         try:

@@ -110,6 +110,7 @@ def evaluate_case(case_dir, rec_dir, *, around_mm: float = 15.0) -> dict:
     import open3d as o3d
 
     from colonmatch.ctc.annotations import read_annotations
+    from colonmatch.io.ply import read_ply
     from colonmatch.io.trajectory import read_tum
     from colonmatch.recon.record import load_recon_record
 
@@ -119,7 +120,7 @@ def evaluate_case(case_dir, rec_dir, *, around_mm: float = 15.0) -> dict:
     polyp = next(p for p in truth.polyps if p.polyp_id == truth.target_polyp_id)
     _, T_gt = read_tum(case_dir / "trajectory_gt.txt")
     _, T_est = read_tum(rec_dir / "poses.txt")
-    P = np.asarray(o3d.io.read_point_cloud(str(rec_dir / "cloud.ply")).points)
+    P = read_ply(rec_dir / "cloud.ply").points
     out = {"poses": info.poses, "cost": info.settings["sweep"]["cost"]}
     if info.tracked:
         S = align_trajectory(T_est, T_gt)

@@ -105,22 +105,39 @@ def score_files(cloud_path: str | Path, ctc_dir: str | Path, *,
                 methods: Sequence[str] = DEFAULT_METHODS,
                 settings: ScoreSettings = ScoreSettings()) -> ScoreTable:
     """Read an OC cloud file and a CTC folder and score them; writes nothing."""
-    import open3d as o3d
+    from colonmatch.io.ply import read_ply, to_triangle_mesh
 
     cloud_path, ctc_dir = Path(cloud_path), Path(ctc_dir)
     for m in methods:
         get_method(m)
-    if not cloud_path.is_file():
-        raise InputError(cloud_path, "no such file")
-    pcd = o3d.io.read_point_cloud(str(cloud_path))
-    if len(pcd.points) == 0:
-        raise InputError(cloud_path, "no points read (empty or not a point cloud)")
+    pcd = read_cloud(cloud_path)
     patches = _load_patches(ctc_dir)
     mesh = None
     if (ctc_dir / "colon.ply").is_file():
-        mesh = o3d.io.read_triangle_mesh(str(ctc_dir / "colon.ply"))
+        colon = read_ply(ctc_dir / "colon.ply")
+        if len(colon.faces) == 0:
+            raise InputError(ctc_dir / "colon.ply", "the CTC mesh has no triangles")
+        mesh = to_triangle_mesh(colon)
     P, nrm = validate_cloud(pcd, source=str(cloud_path))
     return score(P, patches, methods=methods, surface=mesh, normals=nrm, settings=settings)
+
+
+def read_cloud(path: str | Path):
+    """An OC cloud file as an Open3D PointCloud: PLY through :func:`colonmatch.io.ply.read_ply`
+    (truncation is an error), other formats (.pcd, .xyz, .pts) through Open3D."""
+    import open3d as o3d
+
+    from colonmatch.io.ply import read_ply, to_point_cloud
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "no such file")
+    if path.suffix.lower() == ".ply":
+        return to_point_cloud(read_ply(path))
+    pcd = o3d.io.read_point_cloud(str(path))
+    if len(pcd.points) == 0:
+        raise InputError(path, "no points read (empty or not a point cloud)")
+    return pcd
 
 
 def score_to_dir(cloud_path: str | Path, ctc_dir: str | Path, out_dir: str | Path, *,

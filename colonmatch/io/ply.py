@@ -1,8 +1,12 @@
-"""A small PLY reader (ascii and binary) for meshes and point clouds, without Open3D.
+"""The one PLY reader (ascii and binary) for meshes and point clouds, in numpy.
 
-The viewer reads ``colon.ply`` and ``cloud.ply`` on every start; importing Open3D or trimesh
-alone costs 2-3 s on a busy 2-core machine, so the few PLY layouts the pipeline writes are
-read here with numpy (vertices with optional normals and colours, triangle faces).
+Every PLY the pipeline reads goes through :func:`read_ply`: the CTC mesh, the reconstructed
+and cropped clouds, a user's OC cloud. Open3D's own reader only prints "Read PLY failed" on a
+truncated file and returns points of uninitialised memory; this one checks the body against
+the header (a binary file must hold exactly what its header declares), finite coordinates and
+face indices, and names the file in one :class:`InputError`. It also spares the viewer
+Open3D's import (2-3 s on a busy 2-core machine). :func:`to_point_cloud` and
+:func:`to_triangle_mesh` hand the arrays to Open3D where a stage needs its objects.
 """
 
 from __future__ import annotations
@@ -24,8 +28,8 @@ class Ply:
     """What a PLY file holds, in the file's own frame and units.
 
     Attributes:
-        points: (N, 3) float32 vertex positions.
-        normals: (N, 3) float32 vertex normals, or None.
+        points: (N, 3) float64 vertex positions (as stored, widened).
+        normals: (N, 3) float64 vertex normals, or None.
         colors: (N, 3) uint8 vertex colours, or None.
         faces: (F, 3) int32 triangles (polygons are fanned), (0, 3) for a point cloud.
     """
@@ -112,6 +116,8 @@ def _read_binary(data: bytes, pos: int, elements: list, bo: str) -> dict:
                 out[name] = {props[0][0]: lists}
         elif count:
             raise ValueError(f"element {name!r} mixes lists with other properties")
+    if pos != len(data):
+        raise ValueError(f"{len(data) - pos} bytes after the last element the header declares")
     return out
 
 
@@ -135,8 +141,8 @@ def _to_ply(arrays: dict, path: Path) -> Ply:
     v = arrays.get("vertex")
     if v is None or not all(k in _names(v) for k in "xyz"):
         raise InputError(path, "no vertex x, y, z in the PLY file")
-    pts = np.stack([v["x"], v["y"], v["z"]], 1).astype(np.float32)
-    nrm = np.stack([v["nx"], v["ny"], v["nz"]], 1).astype(np.float32) \
+    pts = np.stack([v["x"], v["y"], v["z"]], 1).astype(np.float64)
+    nrm = np.stack([v["nx"], v["ny"], v["nz"]], 1).astype(np.float64) \
         if all(k in _names(v) for k in ("nx", "ny", "nz")) else None
     col = None
     for keys in (("red", "green", "blue"), ("r", "g", "b")):
@@ -162,3 +168,26 @@ def _to_ply(arrays: dict, path: Path) -> Ply:
 
 def _names(element) -> tuple[str, ...]:
     return element.dtype.names if isinstance(element, np.ndarray) else tuple(element)
+
+
+def to_point_cloud(ply: Ply):
+    """An Open3D PointCloud of the PLY's vertices (normals and colours when present)."""
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(ply.points))
+    if ply.normals is not None:
+        pcd.normals = o3d.utility.Vector3dVector(ply.normals)
+    if ply.colors is not None:
+        pcd.colors = o3d.utility.Vector3dVector(ply.colors / 255.0)
+    return pcd
+
+
+def to_triangle_mesh(ply: Ply):
+    """An Open3D TriangleMesh of the PLY's vertices and faces (vertex normals when present)."""
+    import open3d as o3d
+
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(ply.points),
+                                     o3d.utility.Vector3iVector(ply.faces))
+    if ply.normals is not None:
+        mesh.vertex_normals = o3d.utility.Vector3dVector(ply.normals)
+    return mesh
