@@ -45,14 +45,16 @@ def _expected_option_defaults(command: str) -> dict:
         return {"views": s.sweep.n_views, "planes": s.sweep.n_planes, "cost": s.sweep.cost,
                 "depth_range": s.sweep.depth_range, "stride": s.ref_stride, "seed": s.seed,
                 "poses": _library_default(reconstruct, "poses"),
-                "overwrite": _library_default(reconstruct, "overwrite")}
+                "overwrite": _library_default(reconstruct, "overwrite"),
+                "record_paths": _library_default(reconstruct, "record_paths")}
     if command == "score":
         s = _library_default(score_to_dir, "settings")
         return {"seed": s.seed, "workers": s.workers,
                 "overwrite": _library_default(score_to_dir, "overwrite")}
     if command == "run":
         s = _library_default(run_case, "settings")
-        return {"poses": s.poses, "overwrite": _library_default(run_case, "overwrite")}
+        return {"poses": s.poses, "overwrite": _library_default(run_case, "overwrite"),
+                "record_paths": _library_default(run_case, "record_paths")}
     raise AssertionError(command)
 
 

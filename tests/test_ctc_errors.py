@@ -9,6 +9,7 @@ import pytest
 
 from colonmatch.ctc import CTCSettings, extract_ctc, load_patches, read_annotations
 from colonmatch.errors import InputError
+from colonmatch.io.atomic import MARKER
 from colonmatch.io.ct import CTVolume, write_ct
 from data_tools.synthetic.torus_ct import Torus, make_volume
 
@@ -156,9 +157,13 @@ def test_existing_output_needs_overwrite(tmp_path, torus_ct):
     out = tmp_path / "out"
     out.mkdir()
     (out / "keep.txt").write_text("mine")
+    for overwrite in (False, True):     # not colonmatch's: refused even with overwrite
+        with pytest.raises(InputError, match="not a colonmatch output"):
+            extract_ctc(ct, out, settings=SETTINGS, overwrite=overwrite)
+    assert (out / "keep.txt").read_text() == "mine"
+    (out / MARKER).write_text("colonmatch ctc\n")    # as an earlier `colonmatch ctc` left it
     with pytest.raises(InputError, match="--overwrite"):
         extract_ctc(ct, out, settings=SETTINGS)
-    assert (out / "keep.txt").read_text() == "mine"
     extract_ctc(ct, out, settings=SETTINGS, overwrite=True)
     assert not (out / "keep.txt").exists() and (out / "patches.npz").is_file()
 

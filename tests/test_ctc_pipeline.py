@@ -130,8 +130,8 @@ def test_patches_are_geodesic_discs(oblique_run):
 def test_outputs_follow_the_formats(oblique_run):
     _, ct, result = oblique_run
     out = result.out_dir
-    assert sorted(p.name for p in out.iterdir()) == ["colon.ply", "ctc.json", "patches.csv", "patches.npz",
-                                                    "preview.png"]
+    assert sorted(p.name for p in out.iterdir()) == [".colonmatch", "colon.ply", "ctc.json", "patches.csv",
+                                                    "patches.npz", "preview.png"]
     report = json.loads((out / "ctc.json").read_text())
     assert report["settings"] == dataclasses.asdict(SETTINGS)
     assert report["lumen"]["volume_ml"] == pytest.approx(result.lumen_volume_ml)

@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from colonmatch.cli import _register, app
 from colonmatch.errors import InputError
+from colonmatch.io.atomic import MARKER
 from colonmatch.recon.crop import (
     CropSettings,
     crop_to_dir,
@@ -171,12 +172,13 @@ def test_crop_to_dir_leaves_nothing_behind_on_an_error(tmp_path):
         crop_to_dir(rec, tmp_path / "crop")
     (rec / "poses.txt").unlink()
     before = _listing(tmp_path)
-    # An existing crop survives a failed overwrite untouched.
+    # An existing crop (colonmatch's: it holds the marker) survives a failed overwrite untouched.
     (tmp_path / "old").mkdir()
     (tmp_path / "old" / "keep.txt").write_text("mine")
+    (tmp_path / "old" / MARKER).write_text("colonmatch crop\n")
     with pytest.raises(InputError, match=r"poses\.txt: trajectory file not found"):
         crop_to_dir(rec, tmp_path / "old", overwrite=True)
-    assert _listing(tmp_path) == sorted([*before, "old", "old/keep.txt"])
+    assert _listing(tmp_path) == sorted([*before, "old", "old/keep.txt", f"old/{MARKER}"])
     with pytest.raises(InputError, match="not empty"):
         crop_to_dir(rec, tmp_path / "old")
 

@@ -55,7 +55,7 @@ def test_reconstruct_with_given_poses(case, tmp_path):
     assert len(d) > 2000
     assert np.median(d) < 0.2 and np.percentile(d, 90) < 0.8
     assert res.cloud.has_normals()
-    assert sorted(p.name for p in out.iterdir()) == ["cloud.ply", "depth", "poses.txt",
+    assert sorted(p.name for p in out.iterdir()) == [".colonmatch", "cloud.ply", "depth", "poses.txt",
                                                     "reconstruction.json"]
     assert sorted(p.name for p in (out / "depth").iterdir()) == [
         f"{i:06d}.npy" for i in (0, 3, 6, 9)]
@@ -98,6 +98,7 @@ def test_cli_reconstruct(case, tmp_path):
     info = json.loads((tmp_path / "rec" / "reconstruction.json").read_text())
     assert info["settings"]["sweep"]["cost"] == "zncc"
     assert info["depth_range"] == [20.0, 50.0]
+    assert (info["source"], info["poses"]) == ("../frames", "../traj.txt")   # not absolute
     again = CliRunner().invoke(app, args)
     assert isinstance(again.exception, InputError) and "not empty" in str(again.exception)
 

@@ -139,3 +139,65 @@ def test_open_time_200k_vertices_370_patches(browser, tmp_path):
     finally:
         app.stop()
         shutil.rmtree(tmp_path / "big", ignore_errors=True)
+
+
+def test_token_url_connects_and_the_plain_url_does_not(browser, tmp_path):
+    """viser's client carries ``--token`` to the WebSocket through ``?websocket=`` (reloads too);
+    the page without it is refused."""
+    from data_tools.synthetic.result_dir import make_result_dir
+    from viewer.access import new_token
+    from viewer.app import serve
+
+    res = make_result_dir(tmp_path / "result", n_patches=20, n_theta=16, n_len=20)
+    app = serve(res.root, port=0, block=False, token=new_token())
+    try:
+        page = browser.new_page(viewport=VIEWPORT)
+        page.goto(app.url)
+        wait_for(lambda: len(app.server.get_clients()) == 1, 30, "the page with the token to connect")
+        page.reload()
+        wait_for(lambda: "token=" in page.url and len(app.server.get_clients()) == 1, 30,
+                 "the reloaded page to connect again")
+        plain = browser.new_page(viewport=VIEWPORT)
+        plain.goto(f"http://127.0.0.1:{app.port}")
+        plain.wait_for_selector("canvas", timeout=30_000)
+        time.sleep(3)                  # the client's first attempts, refused
+        assert len(app.server.get_clients()) == 1
+        plain.close()
+        page.close()
+    finally:
+        app.stop()
+
+
+def test_a_page_of_another_origin_cannot_open_the_websocket(browser, tmp_path):
+    """The attack of issue 18: a page from elsewhere (here another port) opens a WebSocket to
+    the viewer; the browser sends that page's Origin and the handshake is refused."""
+    import http.server
+    import threading
+
+    import viser
+
+    from data_tools.synthetic.result_dir import make_result_dir
+    from viewer.app import serve
+
+    res = make_result_dir(tmp_path / "result", n_patches=20, n_theta=16, n_len=20)
+    app = serve(res.root, port=0, block=False)
+    (tmp_path / "site").mkdir()
+    (tmp_path / "site" / "index.html").write_text("<html><body>a page</body></html>")
+    handler = lambda *a: http.server.SimpleHTTPRequestHandler(*a, directory=str(tmp_path / "site"))  # noqa: E731
+    other = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=other.serve_forever, daemon=True).start()
+    js = f"""() => new Promise(done => {{
+        const ws = new WebSocket("ws://127.0.0.1:{app.port}", ["viser-v{viser.__version__}"]);
+        ws.onopen = () => {{ ws.close(); done("open"); }};
+        ws.onerror = () => done("refused");
+    }})"""
+    try:
+        page = browser.new_page()
+        page.goto(f"http://127.0.0.1:{other.server_port}/index.html")
+        assert page.evaluate(js) == "refused"
+        page.goto(app.url)              # the viewer's own page: the same script connects
+        assert page.evaluate(js) == "open"
+        page.close()
+    finally:
+        other.shutdown()
+        app.stop()

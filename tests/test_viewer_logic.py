@@ -338,7 +338,7 @@ def test_frames_come_from_the_source_video_when_no_images(result, tmp_path):
     cv2 = pytest.importorskip("cv2")
     r = _copy(result, tmp_path)
     shutil.rmtree(r / "recon" / "frames")
-    video = tmp_path / "video.avi"
+    video = r / "video.avi"        # inside the result folder: the viewer reads nothing outside
     w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48))
     for k in range(6):
         w.write(np.full((48, 64, 3), 40 * k, np.uint8))

@@ -13,10 +13,12 @@ import contextlib
 import dataclasses
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+from viewer.access import AccessPolicy, guarded_server, page_url
 from viewer.cameras import OcCameras
 from viewer.colors import ColorScale, default_range, patch_interpolation
 from viewer.data import MethodScores, ResultData, load_result
@@ -38,10 +40,12 @@ class ViewerApp:
         selected: the inspected patch index.
         scene, cameras, gui, picker: the parts (``viewer.scene``, ``.cameras``, ``.gui``, ``.picking``).
         open_time_s: seconds from ``serve`` being called to the scene and panels being ready.
+        token: the secret the WebSocket URL must carry (``viewer.access``), or None.
     """
 
-    def __init__(self, data: ResultData, server, *, settings: ViewSettings = ViewSettings()):
-        self.data, self.server, self.settings = data, server, settings
+    def __init__(self, data: ResultData, server, *, settings: ViewSettings = ViewSettings(),
+                 token: str | None = None):
+        self.data, self.server, self.settings, self.token = data, server, settings, token
         self._lock = threading.RLock()
         self.interp = patch_interpolation(data.vertices, data.centers_mm, k=settings.neighbours,
                                           power=settings.power)
@@ -71,8 +75,8 @@ class ViewerApp:
 
     @property
     def url(self) -> str:
-        host = self.server.get_host()
-        return f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{self.port}"
+        """The address to open (with the token, when there is one)."""
+        return page_url(self.server.get_host(), self.port, self.token)
 
     @property
     def scores(self) -> MethodScores:
@@ -213,24 +217,30 @@ class ViewerApp:
 
 
 def serve(result_dir: str | Path, *, host: str = "127.0.0.1", port: int = 8080, block: bool = True,
-          settings: ViewSettings = ViewSettings()) -> ViewerApp:
+          settings: ViewSettings = ViewSettings(), allow_origins: Sequence[str] = (),
+          token: str | None = None) -> ViewerApp:
     """Load ``result_dir`` and serve the viewer.
+
+    Only pages from the viewer's own address (and ``allow_origins``) may open its WebSocket,
+    and with a ``token`` only a WebSocket URL that carries it (``viewer.access``).
 
     Args:
         result_dir: a result folder (ctc/, score/, recon/) or its score folder.
         host: interface to listen on; 127.0.0.1 keeps it on this machine.
         port: TCP port; 0 picks a free one; a taken port moves to the next free one.
         block: serve until interrupted (Ctrl-C), then stop.
+        allow_origins: further page origins (``scheme://host:port``) allowed to connect.
+        token: a secret the WebSocket URL must carry (``viewer.access.new_token()``); ``url``
+            then includes it.
     Raises:
-        InputError: a missing or corrupt file, named, before any server starts.
+        InputError: a missing or corrupt file, or a bad origin, named, before any server starts.
     """
-    import viser
-
     t0 = time.perf_counter()
+    policy = AccessPolicy.make(host, allow_origins, token)
     data = load_result(result_dir)
-    server = viser.ViserServer(host=host, port=port if port else _free_port(host), verbose=False)
+    server = guarded_server(policy, host=host, port=port if port else _free_port(host), verbose=False)
     try:
-        app = ViewerApp(data, server, settings=settings)
+        app = ViewerApp(data, server, settings=settings, token=token)
     except Exception:
         server.stop()
         raise
@@ -238,7 +248,6 @@ def serve(result_dir: str | Path, *, host: str = "127.0.0.1", port: int = 8080, 
     if block:
         app.wait()
     return app
-
 
 
 def _free_port(host: str) -> int:

@@ -3,15 +3,20 @@
 A result folder is what ``colonmatch run`` writes: ``ctc/`` (colon.ply, patches.npz),
 ``score/`` (scores.csv, transforms.npz, summary.json) and ``recon/`` (cloud.ply, poses.txt,
 reconstruction.json). ``load_result`` also takes the score folder itself, finding ``ctc/``
-and ``recon/`` beside it. Required: the mesh, the patches and ``scores.csv``; everything
-else is optional and listed in ``ResultData.notes`` when missing. A present but corrupt file
-raises :class:`InputError` naming it.
+and ``recon/`` beside it. Required: the mesh, the patches and ``scores.csv``; a missing or
+corrupt one raises :class:`InputError` naming it. Everything else is optional: missing, or
+a corrupt ``run.json``, ``reconstruction.json`` or ``truth.json``, it is listed in
+``ResultData.notes`` and that part is not shown.
+
+What the viewer reads it sends to every connected browser, so it reads only files inside the
+result folder and the case folder that ``run.json`` names, checked after resolving ``..``
+and symlinks (:class:`Readable`). A ``reconstruction.json`` ``source`` or a ``run.json``
+``case`` that points elsewhere is a note, not a read.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import zipfile
 from pathlib import Path
 
@@ -21,7 +26,7 @@ from colonmatch.errors import InputError
 from colonmatch.io.ply import read_ply
 from colonmatch.scoring.store import MethodScores, load_score_dir
 
-__all__ = ["Camera", "MethodScores", "ResultData", "ResultPaths", "find_result", "load_result"]
+__all__ = ["Camera", "MethodScores", "Readable", "ResultData", "ResultPaths", "find_result", "load_result"]
 
 _SCORE_NAMES = ("score", "scores", "scoring")
 _RECON_NAMES = ("recon", "reconstruct", "reconstruction")
@@ -71,7 +76,8 @@ class ResultData:
         target_polyp_id: the polyp the OC sweep looks at (truth.json), or None.
         polyp_diameters: polyp id → diameter in mm, where known.
         scores_csv: the scores.csv path (offered for download).
-        notes: what is missing (shown in the viewer, not an error).
+        notes: what is missing, corrupt (optional files) or outside the folders the viewer
+            reads, and what is not shown because of it (shown in the viewer, not an error).
     """
 
     root: Path
@@ -117,6 +123,34 @@ class ResultPaths:
     score: Path
     recon: Path | None
 
+    @property
+    def result_dir(self) -> Path:
+        """The result folder: the one holding score/ (and run.json, ctc/, recon/)."""
+        return self.score.parent
+
+
+@dataclasses.dataclass(frozen=True)
+class Readable:
+    """The folders the viewer may read from, resolved: the result folder and the recorded case.
+
+    A path is readable when it resolves (``..`` and every symlink followed) inside one of
+    them, so a symlink from the result folder to elsewhere is not.
+    """
+
+    roots: tuple[Path, ...]
+
+    def allows(self, path: Path) -> bool:
+        try:
+            real = path.resolve()
+        except (OSError, RuntimeError):        # a symlink loop
+            return False
+        return any(real.is_relative_to(r) for r in self.roots)
+
+    def outside(self, path: Path, consequence: str) -> str:
+        """The note for ``path`` lying outside, and what is not shown because of it."""
+        where = " and the case folder" if len(self.roots) > 1 else ""
+        return f"{path} is outside the result folder{where}: not read ({consequence})"
+
 
 def find_result(root: str | Path) -> ResultPaths:
     """Locate the ctc, score and recon folders of a result folder (or of a score folder)."""
@@ -147,13 +181,19 @@ def load_result(root: str | Path) -> ResultData:
     """
     paths = find_result(root)
     notes: list[str] = []
-    ply = read_ply(_need(paths.ctc / "colon.ply", "the CTC mesh"))
+    readable = Readable((paths.result_dir.resolve(),))
+    case = _case_dir(paths, notes)
+    if case is not None:
+        readable = Readable(readable.roots + (case,))
+    for name in ("scores.csv", "transforms.npz", "summary.json"):
+        _check_inside(paths.score / name, readable)
+    ply = read_ply(_need(paths.ctc / "colon.ply", "the CTC mesh", readable))
     if len(ply.faces) == 0:
         raise InputError(paths.ctc / "colon.ply", "the mesh has no triangles")
     vertices = ply.points.astype(np.float32)
     normals = (ply.normals.astype(np.float32) if ply.normals is not None
                else vertex_normals(vertices, ply.faces))
-    patches = _load_patches(paths.ctc)
+    patches = _load_patches(paths.ctc, readable)
     P = len(patches.centers_mm)
     table = load_score_dir(paths.score, n_patches=P, notes=notes)
     methods, summary = table.methods, table.summary()
@@ -163,9 +203,10 @@ def load_result(root: str | Path) -> ResultData:
     else:
         # The scored cloud (the view around the polyp) when the run cropped one.
         view = paths.score.parent / "crop" / "cloud.ply"
-        cloud, colors = _read_cloud(view if view.is_file() else paths.recon / "cloud.ply", notes)
-        camera = _read_camera(paths, notes)
-    target, diameters = _read_truth(paths)
+        cloud, colors = _read_cloud(view if view.is_file() else paths.recon / "cloud.ply",
+                                    readable, notes)
+        camera = _read_camera(paths, case, readable, notes)
+    target, diameters = _read_truth(paths, case, readable, notes)
     return ResultData(
         root=paths.root, vertices=vertices, faces=ply.faces, vertex_normals=normals,
         centers_mm=np.asarray(patches.centers_mm, float), normals=np.asarray(patches.normals, float),
@@ -190,14 +231,32 @@ def _first_dir(base: Path, names: tuple[str, ...]) -> Path | None:
     return next((base / n for n in names if (base / n).is_dir()), None)
 
 
-def _need(path: Path, what: str) -> Path:
+def _need(path: Path, what: str, readable: Readable) -> Path:
     if not path.is_file():
         raise InputError(path, f"missing: {what} is needed to show the result")
+    return _check_inside(path, readable)
+
+
+def _check_inside(path: Path, readable: Readable) -> Path:
+    """``path``; InputError when it exists but resolves outside (a required file)."""
+    if path.exists() and not readable.allows(path):
+        raise InputError(path, f"resolves to {path.resolve()}, outside the result folder: not read "
+                         "(the viewer reads only the result folder and its case folder)")
     return path
 
 
-def _load_patches(ctc: Path):
-    _need(ctc / "patches.npz", "the CTC patches")
+def _optional(path: Path, readable: Readable, notes: list[str], consequence: str) -> bool:
+    """Whether the optional file ``path`` is there to read; a note when it is outside."""
+    if not path.is_file():
+        return False
+    if not readable.allows(path):
+        notes.append(readable.outside(path, consequence))
+        return False
+    return True
+
+
+def _load_patches(ctc: Path, readable: Readable):
+    _need(ctc / "patches.npz", "the CTC patches", readable)
     try:
         from colonmatch.ctc import load_patches
     except ImportError:      # the CTC stage is not installed: read the npz per docs/formats.md
@@ -214,19 +273,11 @@ def _load_patches_npz(path: Path):
     return type("Patches", (), d)
 
 
-def _read_json(path: Path, notes: list[str]):
-    if not path.is_file():
-        notes.append(f"no {path.name}")
-        return {}
-    try:
-        return json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(path, f"corrupt JSON ({exc})") from None
-
-
-def _read_cloud(path: Path, notes: list[str]):
+def _read_cloud(path: Path, readable: Readable, notes: list[str]):
     if not path.is_file():
         notes.append(f"no {path.name}: the OC cloud is not shown")
+        return None, None
+    if not _optional(path, readable, notes, "the OC cloud is not shown"):
         return None, None
     ply = read_ply(path)
     if len(ply.points) == 0:
@@ -234,78 +285,136 @@ def _read_cloud(path: Path, notes: list[str]):
     return ply.points.astype(np.float32), ply.colors
 
 
-def _read_camera(paths: ResultPaths, notes: list[str]) -> Camera | None:
+def _read_camera(paths: ResultPaths, case: Path | None, readable: Readable,
+                 notes: list[str]) -> Camera | None:
     from colonmatch.io.trajectory import read_tum
+    from colonmatch.recon.record import RECORD_FILE, load_recon_record
 
     poses = paths.recon / "poses.txt"
     if not poses.is_file():
         notes.append("no recon/poses.txt: the OC cameras are not shown")
         return None
+    if not _optional(poses, readable, notes, "the OC cameras are not shown"):
+        return None
     _, T = read_tum(poses)
-    from colonmatch.recon.record import RECORD_FILE, load_recon_record
-
     fov, aspect, source = None, 4 / 3, None
-    if (paths.recon / RECORD_FILE).is_file():
-        info = load_recon_record(paths.recon)
-        k = info.intrinsics
-        fov, aspect, source = float(2 * np.arctan2(k.height / 2, k.fy)), k.width / k.height, info.source
-    else:
-        notes.append(f"no {RECORD_FILE}: the OC cameras are drawn without their field of view")
-    frames = _find_frames(paths, len(T), source)
-    video = None if frames else _find_video(source, len(T))
+    no_fov = "the OC cameras are drawn without their field of view"
+    record = paths.recon / RECORD_FILE
+    if not record.is_file():
+        notes.append(f"no {RECORD_FILE}: {no_fov}")
+    elif _optional(record, readable, notes, no_fov):
+        try:
+            info = load_recon_record(paths.recon)
+        except InputError as exc:
+            notes.append(f"{exc}: {no_fov}")
+        else:
+            k = info.intrinsics
+            fov, aspect = float(2 * np.arctan2(k.height / 2, k.fy)), k.width / k.height
+            source = _source(info.source, record, notes)
+    frames = _find_frames(paths, len(T), source, case, readable, notes)
+    videos = [p for p in (source, case / "video.mp4" if case else None) if p is not None]
+    video = None if frames else _find_video(videos, len(T), readable, notes)
     return Camera(T, fov, aspect, frames, video)
 
 
-def _find_video(source: str | None, n: int) -> Path | None:
-    if source is None:
+def _source(source, record: Path, notes: list[str]) -> Path | None:
+    """The reconstruction's recorded frame source (a video or an image folder); a relative
+    one is taken from the reconstruction folder, which reconstruction.json names it from."""
+    if not isinstance(source, str) or not source:
+        notes.append(f"{record}: 'source' is not a path ({source!r}): ignored")
         return None
-    source = Path(source)
-    if not source.is_file() or source.suffix.lower() not in (".mp4", ".avi", ".mov", ".mkv"):
-        return None
+    return record.parent / source          # an absolute source stays as it is
+
+
+def _find_video(candidates: list[Path], n: int, readable: Readable, notes: list[str]) -> Path | None:
+    """The first readable video among ``candidates`` with ``n`` frames."""
     import cv2
 
-    cap = cv2.VideoCapture(str(source))
-    try:
-        count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-    finally:
-        cap.release()
-    return source if count == n else None
+    for path in candidates:
+        if not path.is_file() or path.suffix.lower() not in (".mp4", ".avi", ".mov", ".mkv"):
+            continue
+        if not readable.allows(path):
+            notes.append(readable.outside(path, "the OC frames are not shown on the cameras; "
+                                                "put them in recon/frames/ to show them"))
+            continue
+        cap = cv2.VideoCapture(str(path))
+        try:
+            count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        finally:
+            cap.release()
+        if count == n:
+            return path
+    return None
 
 
-def _find_frames(paths: ResultPaths, n: int, source: str | None) -> tuple[Path, ...]:
-    """Frame images for the N poses: recon/frames/, the result's frames/, or the case's."""
-    candidates = [paths.recon / "frames", paths.root / "frames"]
-    if source:
-        candidates.append(Path(source))
-    case = _case_dir(paths)
-    if case is not None:
-        candidates.append(case / "frames")
-    for d in candidates:
-        if d.is_dir():
-            imgs = sorted(p for p in d.iterdir() if p.suffix.lower() in _FRAME_EXT)
-            if len(imgs) >= n:
-                return tuple(imgs[:n])
+def _find_frames(paths: ResultPaths, n: int, source: Path | None, case: Path | None,
+                 readable: Readable, notes: list[str]) -> tuple[Path, ...]:
+    """Frame images for the N poses: recon/frames/, the result's frames/, the recorded
+    source, or the case's frames/; images that resolve outside are left out."""
+    candidates = [paths.recon / "frames", paths.root / "frames", source,
+                  case / "frames" if case is not None else None]
+    for d in dict.fromkeys(c for c in candidates if c is not None):
+        if not d.is_dir():
+            continue
+        if not readable.allows(d):
+            notes.append(readable.outside(d, "the OC frames are not shown on the cameras; "
+                                             "put them in recon/frames/ to show them"))
+            continue
+        imgs = sorted(p for p in d.iterdir() if p.suffix.lower() in _FRAME_EXT)
+        inside = [p for p in imgs if readable.allows(p)]
+        if len(inside) < len(imgs):
+            notes.append(f"{len(imgs) - len(inside)} images in {d} link outside the result "
+                         "folder: not read")
+        if len(inside) >= n:
+            return tuple(inside[:n])
     return ()
 
 
-def _case_dir(paths: ResultPaths) -> Path | None:
+def _case_dir(paths: ResultPaths, notes: list[str]) -> Path | None:
+    """The case folder ``run.json`` records, resolved, when it is one (``find_case`` says);
+    else None, with a note. A relative record is taken from the result folder."""
+    from colonmatch.run.case import find_case
     from colonmatch.scoring.store import load_run_record
 
-    if (paths.score.parent / "run.json").is_file():
-        case = Path(load_run_record(paths.score.parent).case)
-        if case.is_dir():
-            return case
-    sibling = paths.root.parent / "case"
-    return sibling if sibling.is_dir() else None
+    run_json = paths.result_dir / "run.json"
+    if not run_json.is_file():
+        return None
+    unread = "the case's frames and truth.json are not read"
+    if not Readable((paths.result_dir.resolve(),)).allows(run_json):
+        notes.append(f"{run_json} is outside the result folder: not read ({unread})")
+        return None
+    try:
+        recorded = load_run_record(paths.result_dir).case
+    except InputError as exc:
+        notes.append(f"{exc}: {unread}")
+        return None
+    if not isinstance(recorded, str) or not recorded:
+        notes.append(f"{run_json}: 'case' is not a path ({recorded!r}): {unread}")
+        return None
+    case = Path(recorded)
+    case = case if case.is_absolute() else paths.result_dir / case
+    try:
+        find_case(case)
+    except InputError as exc:
+        notes.append(f"{run_json}: 'case' {recorded} is not a case folder ({exc.problem}): {unread}")
+        return None
+    return case.resolve()
 
 
-def _read_truth(paths: ResultPaths) -> tuple[int | None, dict]:
-    """The sweep's target polyp and the polyps' diameters, from the case's truth.json."""
+def _read_truth(paths: ResultPaths, case: Path | None, readable: Readable,
+                notes: list[str]) -> tuple[int | None, dict]:
+    """The sweep's target polyp and the polyps' diameters, from the result's or the case's
+    truth.json (the first that reads)."""
     from colonmatch.ctc.annotations import read_annotations
 
-    case = _case_dir(paths)
+    unshown = "the true polyp and the polyps' diameters are not shown"
     for p in (paths.root / "truth.json", case / "truth.json" if case else None):
-        if p is not None and p.is_file():
+        if p is None or not _optional(p, readable, notes, unshown):
+            continue
+        try:
             truth = read_annotations(p)
-            return truth.target_polyp_id, {q.polyp_id: q.diameter_mm for q in truth.polyps}
+        except InputError as exc:
+            notes.append(f"{exc}: {unshown}")
+            continue
+        return truth.target_polyp_id, {q.polyp_id: q.diameter_mm for q in truth.polyps}
     return None, {}

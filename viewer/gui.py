@@ -13,7 +13,13 @@ import numpy as np
 
 from viewer.colors import COLORMAPS, ColorScale
 from viewer.data import MethodScores, ResultData
-from viewer.panels import polyp_table_markdown, ranked_label, selection_markdown, sigma_figure
+from viewer.panels import (
+    plain_markdown,
+    polyp_table_markdown,
+    ranked_label,
+    selection_markdown,
+    sigma_figure,
+)
 from viewer.settings import ViewSettings
 
 
@@ -62,7 +68,7 @@ class ControlPanel:
             self.export = gui.add_button("Export scene as HTML")
         if data.notes:
             with gui.add_folder("Notes", expand_by_default=False):
-                gui.add_markdown("\n".join(f"- {n}" for n in data.notes))
+                gui.add_markdown("\n".join(f"- {plain_markdown(n)}" for n in data.notes))
 
     def on_change(self, handle, fn: Callable[[], object]) -> None:
         """Call ``fn()`` when the user changes ``handle``, not when ``sync`` does."""

@@ -2,9 +2,18 @@
 
 from __future__ import annotations
 
+import html
+import re
+
 import numpy as np
 
 from viewer.data import MethodScores, ResultData
+
+
+def plain_markdown(text: str) -> str:
+    """``text`` as markdown that shows it verbatim: HTML and markdown syntax escaped. Notes
+    quote what the result's files say, and viser renders raw HTML inside markdown."""
+    return re.sub(r"([\\`*_{}\[\]()#+\-.!|~])", r"\\\1", html.escape(text, quote=False))
 
 
 def ranked_label(d: ResultData, m: MethodScores, k: int) -> str:

@@ -28,13 +28,42 @@ def _register() -> None:
     del crop, ctc, phantom, reconstruct, run, score, view
 
 
+class _Interrupted(BaseException):
+    """SIGINT or SIGTERM, raised in the main thread. Not a KeyboardInterrupt, which click
+    would swallow; not an Exception, which a stage's error handling might."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _interrupt(signum, frame) -> None:
+    raise _Interrupted(signum)
+
+
 def main() -> None:
+    """Run the command line; bad input exits 2, a signal 128 + its number (130, 143).
+
+    SIGTERM stops as Ctrl-C does: the exception unwinds through the ``atomic_dir`` context
+    managers, which remove their temporary folders, so nothing is left behind.
+    """
+    import signal
+    import threading
+
     _register()
+    previous = ({s: signal.signal(s, _interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
+                if threading.current_thread() is threading.main_thread() else {})
     try:
         app()
     except InputError as exc:
         typer.secho(f"error: {exc}", err=True, fg=typer.colors.RED)
         sys.exit(2)
+    except _Interrupted as exc:
+        typer.secho("interrupted: nothing written", err=True, fg=typer.colors.RED)
+        sys.exit(128 + exc.signum)
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 if __name__ == "__main__":

@@ -27,6 +27,10 @@ def reconstruct_cmd(
     stride: int = typer.Option(4, "--stride", help="A depth map every STRIDE frames."),
     seed: int = typer.Option(0, "--seed"),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a non-empty --out."),
+    record_paths: bool = typer.Option(
+        False, "--record-paths", help="Name FRAMES and --poses by absolute paths in "
+        "reconstruction.json (by default relative to --out, or by name: input paths often "
+        "hold a patient's name)."),
 ) -> None:
     """Reconstruct the colon wall seen in FRAMES as cloud.ply, poses.txt and depth maps."""
     import dataclasses
@@ -42,7 +46,7 @@ def reconstruct_cmd(
         sweep=SweepSettings(n_views=views, n_planes=planes, cost=cost,
                             depth_range=tuple(depth_range) if depth_range else None))
     res = reconstruct(frames, intrinsics, out, poses=poses, settings=settings,
-                      overwrite=overwrite)
+                      overwrite=overwrite, record_paths=record_paths)
     valid = [float((~_nan(d)).mean()) for d in res.depth.values()]
     typer.echo(f"{len(res.cloud.points)} points from {len(res.depth)} depth maps "
                f"({100 * sum(valid) / len(valid):.0f} % of pixels with depth), "

@@ -8,6 +8,11 @@ import typer
 
 from colonmatch.cli import app
 
+RECORD_PATHS_HELP = ("Name the inputs by absolute paths in the results (run.json, the "
+                     "report, reconstruction.json). Off by default: input paths often hold a "
+                     "patient's name, so the results name them relative to the result folder, "
+                     "or by name.")
+
 
 def _print_ranking(result) -> None:
     typer.echo("")
@@ -29,6 +34,7 @@ def run(
     poses: str = typer.Option("auto", help="auto (trajectory.txt if present, else track), track, gt, or a TUM file."),
     method: list[str] = typer.Option(None, "--method", help="Scoring methods (default: all but pycpd)."),
     overwrite: bool = typer.Option(False, help="Replace OUT if it exists."),
+    record_paths: bool = typer.Option(False, "--record-paths", help=RECORD_PATHS_HELP),
 ) -> None:
     """Run the whole pipeline on one case: CTC patches, OC reconstruction, scoring, report."""
     import dataclasses
@@ -38,7 +44,8 @@ def run(
     settings = RunSettings(poses=poses)
     if method:
         settings = dataclasses.replace(settings, methods=tuple(method))
-    result = run_case(case, out, settings=settings, overwrite=overwrite, echo=typer.echo)
+    result = run_case(case, out, settings=settings, overwrite=overwrite,
+                      record_paths=record_paths, echo=typer.echo)
     _print_ranking(result)
 
 
@@ -50,6 +57,7 @@ def demo(
     size: str = typer.Option(None, help="Video size WIDTHxHEIGHT (default the paper's 1920x540)."),
     frames: int = typer.Option(None, help="Video frames (default 48)."),
     overwrite: bool = typer.Option(False, help="Replace OUT if it exists."),
+    record_paths: bool = typer.Option(False, "--record-paths", help=RECORD_PATHS_HELP),
 ) -> None:
     """The main job end to end: a `paper` phantom, then `run` on it, then the report."""
     from colonmatch.cli.phantom import _parse_size
@@ -59,7 +67,7 @@ def demo(
     if frames is not None:
         overrides["n_frames"] = frames
     _print_ranking(run_demo(out, seed=seed, poses=poses, phantom=overrides, overwrite=overwrite,
-                            echo=typer.echo))
+                            record_paths=record_paths, echo=typer.echo))
 
 
 @app.command("batch")
@@ -72,11 +80,23 @@ def batch(
     workers: int = typer.Option(1, help="Local Dask worker processes (each uses the machine's cores)."),
     rescore: list[str] = typer.Option(None, "--rescore", help="Methods to score again in finished "
                                       "cases (after changing them); reconstruction and CTC are kept."),
+    record_paths: bool = typer.Option(False, "--record-paths", help=RECORD_PATHS_HELP),
 ) -> None:
-    """Score many cases × pose modes × methods on Dask into one resumable table."""
+    """Score many cases × pose modes × methods on Dask into one resumable table.
+
+    Exits 1 when a case failed (one line each on stderr; tracebacks in batch.log), 2 on bad
+    arguments, before any case runs.
+    """
     from colonmatch.run.batch import run_batch
     from colonmatch.run.pipeline import RUN_METHODS
 
     r = run_batch(cases, out, poses=poses, methods=tuple(method) if method else RUN_METHODS,
-                  scheduler=scheduler, workers=workers, rescore=tuple(rescore or ()))
+                  scheduler=scheduler, workers=workers, rescore=tuple(rescore or ()),
+                  record_paths=record_paths)
     typer.echo(f"{r.n_done} run, {r.n_skipped} already done, {r.n_failed} failed → {r.table}")
+    if r.failures:
+        for f in r.failures:
+            typer.secho(f"error: {f.case} (poses {f.poses}): {f.reason}", err=True,
+                        fg=typer.colors.RED)
+        typer.secho(f"tracebacks: {r.log}", err=True)
+        raise typer.Exit(1)

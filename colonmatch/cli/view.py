@@ -14,15 +14,35 @@ def view(
     result: Path = typer.Argument(..., help="Result folder (ctc/, score/, recon/) or its score/ folder."),
     host: str = typer.Option("127.0.0.1", "--host", help="Interface to listen on (0.0.0.0: every one)."),
     port: int = typer.Option(8080, "--port", help="TCP port (the next free one if taken; 0: any)."),
+    allow_origin: list[str] = typer.Option(
+        [], "--allow-origin", metavar="URL",
+        help="Also let pages at this origin (scheme://host:port, as the address bar shows it) "
+             "connect: an SSH tunnel's or a proxy's address. Repeatable."),
+    token: bool = typer.Option(
+        False, "--token", help="Require a secret in the URL (printed), as Jupyter does: for "
+                               "--host 0.0.0.0 or a machine shared with others."),
 ) -> None:
-    """Serve the σ heatmap over the colon, the ranked patches and the paper's figures."""
-    from viewer import serve
+    """Serve the σ heatmap over the colon, the ranked patches and the paper's figures.
 
-    viewer = serve(result, host=host, port=port, block=False)
+    Only pages from the viewer's own address (and --allow-origin) may connect.
+    """
+    from viewer import serve
+    from viewer.access import new_token
+
+    viewer = serve(result, host=host, port=port, block=False, allow_origins=allow_origin,
+                   token=new_token() if token else None)
     d = viewer.data
     typer.echo(f"{len(d.centers_mm)} patches, {len(d.vertices)} vertices, methods "
                f"{', '.join(d.method_names)}; ready in {viewer.open_time_s:.1f} s")
     for note in d.notes:
         typer.echo(f"note: {note}")
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        if not token:
+            typer.echo(f"note: listening on {host}: any program that reaches port {viewer.port} "
+                       "can download the result; --token requires a secret")
+        if host in ("0.0.0.0", "::", ""):
+            typer.echo(f"note: a browser on another machine opens the URL below with this "
+                       f"machine's address for 127.0.0.1{' (both)' if token else ''}, and needs "
+                       f"--allow-origin http://THAT-ADDRESS:{viewer.port}")
     typer.echo(f"open {viewer.url}  (Ctrl-C stops)")
     viewer.wait()

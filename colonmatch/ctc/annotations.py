@@ -12,6 +12,9 @@ import numpy as np
 from colonmatch.errors import InputError
 
 CSV_HEADER = ("polyp_id", "x", "y", "z", "diameter_mm")
+# Polyp diameters a CTC report can give: diminutive polyps start at about 1 mm and the largest
+# masses are a few cm; outside 0.5-100 mm the column is in the wrong unit (m, um) or broken.
+DIAMETER_MM = (0.5, 100.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +74,46 @@ def _vec3(value, path: Path, what: str) -> np.ndarray:
     return v
 
 
+def _int(value, path: Path, what: str) -> int:
+    """An integer id; a bool or a fractional number is not one."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise InputError(path, f"{what} must be an integer, got {value!r}")
+    try:
+        f = float(value)
+    except (ValueError, OverflowError):
+        raise InputError(path, f"{what} must be an integer, got {value!r}") from None
+    if not f.is_integer():
+        raise InputError(path, f"{what} must be an integer, got {value!r}")
+    return int(f)
+
+
+def _number(value, path: Path, what: str) -> float:
+    """A finite float; a bool, text or NaN is not one."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise InputError(path, f"{what} must be a number, got {value!r}")
+    try:
+        f = float(value)
+    except ValueError:
+        raise InputError(path, f"{what} must be a number, got {value!r}") from None
+    except OverflowError:               # a JSON integer beyond float range
+        f = float("inf")
+    if not np.isfinite(f):
+        raise InputError(path, f"{what} is not finite: {value!r}")
+    return f
+
+
+def _polyp(pid, center, diameter, path: Path, what: str) -> PolypAnnotation:
+    pid = _int(pid, path, f"{what}: polyp id")
+    if pid < 0:
+        raise InputError(path, f"{what}: polyp id must be >= 0, got {pid}")
+    d = _number(diameter, path, f"{what}: diameter_mm")
+    lo, hi = DIAMETER_MM
+    if not lo <= d <= hi:
+        raise InputError(path, f"{what}: diameter_mm {d:g} is outside {lo:g}-{hi:g} mm "
+                         "(not a polyp's size in mm)")
+    return PolypAnnotation(pid, _vec3(center, path, f"{what}: centre"), d)
+
+
 def _read_truth(path: Path) -> Annotations:
     try:
         d = json.loads(path.read_text())
@@ -79,25 +122,36 @@ def _read_truth(path: Path) -> Annotations:
         raise InputError(path, f"not valid JSON ({exc})") from None
     except (KeyError, TypeError):
         raise InputError(path, "no 'polyps' list; expected a phantom truth.json") from None
+    if not isinstance(raw_polyps, list):
+        raise InputError(path, "'polyps' must be a list")
     polyps = []
     for k, p in enumerate(raw_polyps):
         try:
-            polyps.append(PolypAnnotation(int(p["id"]), _vec3(p["base_center"], path, f"polyps[{k}].base_center"),
-                                          float(p["diameter_mm"])))
-        except (KeyError, TypeError, ValueError):
+            polyps.append(_polyp(p["id"], p["base_center"], p["diameter_mm"], path, f"polyps[{k}]"))
+        except (KeyError, TypeError):
             raise InputError(path, f"polyps[{k}] needs id, base_center and diameter_mm") from None
     folds = []
-    for k, f in enumerate(d.get("folds") or []):
+    raw_folds = d.get("folds") or []
+    if not isinstance(raw_folds, list):
+        raise InputError(path, "'folds' must be a list")
+    for k, f in enumerate(raw_folds):
         try:
-            folds.append(FoldAnnotation(int(f["id"]), float(f["s_mm"]), _vec3(f["center"], path, f"folds[{k}].center"),
-                                        float(f.get("height_mm", 0.0))))
-        except (KeyError, TypeError, ValueError):
+            folds.append(FoldAnnotation(_int(f["id"], path, f"folds[{k}].id"),
+                                        _number(f["s_mm"], path, f"folds[{k}].s_mm"),
+                                        _vec3(f["center"], path, f"folds[{k}].center"),
+                                        _number(f.get("height_mm", 0.0), path, f"folds[{k}].height_mm")))
+        except (KeyError, TypeError):
             raise InputError(path, f"folds[{k}] needs id, s_mm and center") from None
     centerline = d.get("centerline_mm")
     if centerline is not None:
-        centerline = np.asarray(centerline, float)
+        try:
+            centerline = np.asarray(centerline, float)
+        except (TypeError, ValueError):
+            raise InputError(path, "centerline_mm must be a list of [x, y, z] points") from None
         if centerline.ndim != 2 or centerline.shape[1] != 3 or len(centerline) < 2:
             raise InputError(path, f"centerline_mm must be (K, 3), got shape {centerline.shape}")
+        if not np.all(np.isfinite(centerline)):
+            raise InputError(path, "centerline_mm holds NaN or infinite values")
     _check_unique(polyps, path)
     target = d.get("target_polyp_id")
     if target is not None and (isinstance(target, bool) or not isinstance(target, int)
@@ -117,12 +171,11 @@ def _read_csv(path: Path) -> Annotations:
         raise InputError(path, f"first line must be the header {','.join(CSV_HEADER)}")
     polyps = []
     for line, row in enumerate(rows[1:], start=2):
-        try:
-            pid, x, y, z, diam = (c.strip() for c in row)
-            polyps.append(PolypAnnotation(int(pid), _vec3([float(x), float(y), float(z)], path, f"line {line}"),
-                                          float(diam)))
-        except ValueError:
-            raise InputError(path, f"line {line}: expected polyp_id,x,y,z,diameter_mm as numbers, got {row}") from None
+        if len(row) != len(CSV_HEADER):
+            raise InputError(path, f"line {line}: expected polyp_id,x,y,z,diameter_mm, got {row}")
+        pid, x, y, z, diam = (c.strip() for c in row)
+        centre = [_number(v, path, f"line {line}: {name}") for v, name in zip((x, y, z), "xyz", strict=True)]
+        polyps.append(_polyp(pid, centre, diam, path, f"line {line}"))
     if not polyps:
         raise InputError(path, "holds no polyp rows")
     _check_unique(polyps, path)
@@ -133,6 +186,27 @@ def _check_unique(polyps: list[PolypAnnotation], path: Path) -> None:
     ids = [p.polyp_id for p in polyps]
     if len(set(ids)) != len(ids):
         raise InputError(path, f"polyp ids repeat: {ids}")
-    for p in polyps:
-        if p.polyp_id < 0 or not p.diameter_mm > 0:
-            raise InputError(path, f"polyp {p.polyp_id}: id must be >= 0 and diameter_mm > 0")
+
+
+def check_in_volume(annotations: Annotations, ct) -> None:
+    """InputError when a polyp lies outside ``ct`` (a :class:`colonmatch.io.ct.CTVolume`).
+
+    Checked as soon as the CT is read, before segmenting: a polyp outside the scanned box is
+    in another frame (RAS instead of LPS, voxel indices instead of mm) or another case.
+    """
+    if not annotations.polyps:
+        return
+    centres = np.array([p.center_mm for p in annotations.polyps], float)
+    ijk = ct.physical_to_index(centres)
+    size = np.asarray(ct.shape_xyz, float)
+    outside = np.any((ijk < -0.5) | (ijk > size - 0.5), axis=1)
+    if outside.any():
+        p = annotations.polyps[int(np.argmax(outside))]
+        corners = ct.index_to_physical(np.array(np.meshgrid(*[(-0.5, n - 0.5) for n in size]))
+                                       .reshape(3, -1).T)
+        lo, hi = corners.min(0), corners.max(0)     # the scanned box, axis-aligned
+        box = ", ".join(f"{a} {lo[i]:.1f}..{hi[i]:.1f}" for i, a in enumerate("xyz"))
+        raise InputError(annotations.source or "annotations",
+                         f"polyp {p.polyp_id} at {np.round(p.center_mm, 1).tolist()} mm lies outside "
+                         f"the CT ({box} mm), far from the colon wall: annotations must be in "
+                         "the CT's physical frame (LPS mm), as a DICOM viewer shows it")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from colonmatch.ctc.annotations import Annotations, read_annotations
+from colonmatch.ctc.annotations import Annotations, check_in_volume, read_annotations
 from colonmatch.ctc.labels import label_patches
 from colonmatch.ctc.patches import farthest_point_centres, geodesic_patches
 from colonmatch.ctc.preview import write_preview
@@ -20,7 +20,7 @@ from colonmatch.ctc.store import PatchSet, write_patches
 from colonmatch.ctc.surface import decimate, extract_surface
 from colonmatch.errors import InputError
 from colonmatch.io.atomic import atomic_dir
-from colonmatch.io.ct import CTVolume, read_ct
+from colonmatch.io.ct import CTVolume, check_ct, read_ct
 
 # Triangle area (mm^2) of the coarse mesh that carries geodesic distances: edges of about
 # 2 mm, fine enough for a patch's rim, 5-10x fewer vertices for Dijkstra than the wall mesh.
@@ -79,10 +79,13 @@ def extract_ctc(ct: str | Path | CTVolume, out_dir: str | Path, *, settings: CTC
 
     settings.check()
     source = str(ct) if isinstance(ct, (str, Path)) else "CT volume"
+    inputs = (ct, annotations)          # as given: atomic_dir checks the paths among them
     if isinstance(annotations, (str, Path)):
         annotations = read_annotations(annotations)
-    with atomic_dir(out_dir, overwrite=overwrite) as tmp:
-        volume = read_ct(ct) if isinstance(ct, (str, Path)) else ct
+    with atomic_dir(out_dir, overwrite=overwrite, inputs=inputs, command="ctc") as tmp:
+        volume = read_ct(ct) if isinstance(ct, (str, Path)) else check_ct(ct)
+        if annotations is not None:
+            check_in_volume(annotations, volume)
         lap("read")
         # Step 1: the lumen, apart from outside air and other gas.
         lumen = segment_lumen(volume, settings=settings, seed_point_mm=seed_point_mm, source=source)

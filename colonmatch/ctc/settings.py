@@ -62,9 +62,11 @@ class CTCSettings:
                              f"below the surface level {self.surface_level_hu} HU")
         if self.n_patches < 1:
             raise InputError("--patches", f"need at least one patch, got {self.n_patches}")
-        if not self.patch_radius_mm > 0:
-            raise InputError("--patch-radius", f"must be > 0 mm, got {self.patch_radius_mm}")
+        if not 0 < self.patch_radius_mm < float("inf"):
+            raise InputError("--patch-radius", f"must be a finite radius > 0 mm, got {self.patch_radius_mm}")
         if not self.point_spacing_mm > 0 or self.point_spacing_mm >= self.patch_radius_mm:
             raise InputError("point_spacing_mm", f"must be in (0, patch radius), got {self.point_spacing_mm}")
+        if not self.seed >= 0:
+            raise InputError("seed", f"must be >= 0, got {self.seed}")
         if self.target_triangles < 1000 or self.taubin_iterations < 0:
             raise InputError("settings", "target_triangles must be >= 1000 and taubin_iterations >= 0")

@@ -132,3 +132,13 @@ def _check(ps: PatchSet, path: Path) -> None:
     bad = sorted(set(ps.labels.tolist()) - set(LABELS))
     if bad:
         raise InputError(path, f"unknown labels {bad}; valid: {', '.join(LABELS)}")
+    for name, a in (("centers_mm", ps.centers_mm), ("normals", ps.normals),
+                    ("points_mm", ps.points_mm), ("point_normals", ps.all_point_normals)):
+        if a.dtype.kind not in "fiu":
+            raise InputError(path, f"corrupt patches file: {name} is {a.dtype}, not numbers")
+        finite = np.isfinite(a).all(axis=1)
+        if not finite.all():
+            raise InputError(path, f"corrupt patches file: {name} row {int(np.argmin(finite))} "
+                             f"holds NaN or inf ({int((~finite).sum())} row(s) in all)")
+    if not (np.isfinite(ps.radius_mm) and ps.radius_mm > 0):
+        raise InputError(path, f"corrupt patches file: radius_mm {ps.radius_mm} is not > 0")

@@ -73,35 +73,88 @@ def read_intrinsics(path: str | Path) -> Intrinsics:
     return intrinsics_from_json(d, source=path)
 
 
+# Bounds of a usable camera, in pixels. Size: up to 65536 px a side (8K video is 7680).
+# Focal length: between 1/1000 of the image's larger side (a field of view over 179.8 degrees)
+# and 1000 times it (under 0.06 degrees); an endoscope sees 100-170 degrees (a pinhole fx of
+# 0.04-0.4 x the width). Outside that the value is in the wrong unit (mm, m) or broken, and
+# fx = 1e-300 overflows the projection. Principal point: within one image size of the image
+# (a crop can move it off centre, not a whole image away).
+MAX_SIZE_PX = 65536
+FOCAL_RATIO = (1e-3, 1e3)
+# Distortion vector lengths OpenCV accepts for its pinhole-with-distortion model.
+_OPENCV_DIST = (4, 5, 8, 12, 14)
+
+
+def _shown(v) -> str:
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _number(d: dict, key: str, path) -> float:
+    """A finite JSON number (a bool, a string or NaN is not one), else InputError."""
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise InputError(path, f"{key} must be a number, got {_shown(v)}")
+    try:
+        f = float(v)
+    except OverflowError:               # a JSON integer beyond float range
+        f = float("inf")
+    if not np.isfinite(f):
+        raise InputError(path, f"{key} must be finite, got {_shown(v)}")
+    return f
+
+
+def _size(d: dict, key: str, path) -> int:
+    v = _number(d, key, path)
+    if not float(v).is_integer():
+        raise InputError(path, f"{key} must be a whole number of pixels, got {_shown(d[key])}")
+    if not 1 <= v <= MAX_SIZE_PX:
+        raise InputError(path, f"{key} must be 1-{MAX_SIZE_PX} pixels, got {_shown(d[key])}")
+    return int(v)
+
+
 def intrinsics_from_json(d, *, source: str | Path) -> Intrinsics:
-    """The Intrinsics of a parsed intrinsics JSON object; InputError naming ``source``."""
+    """The Intrinsics of a parsed intrinsics JSON object; InputError naming ``source`` and the
+    field. Every value is checked: finite numbers, whole positive sizes, focal lengths within
+    :data:`FOCAL_RATIO` of the image size, the principal point near the image."""
     path = source
     if not isinstance(d, dict):
-        raise InputError(path, f"expected a JSON object, got {type(d).__name__}")
+        raise InputError(path, f"expected a JSON object {{width, height, fx, fy, cx, cy, ...}}, "
+                         f"got {'null' if d is None else type(d).__name__}")
     missing = [k for k in ("width", "height", "fx", "fy", "cx", "cy") if k not in d]
     if missing:
         raise InputError(path, f"missing field(s) {', '.join(missing)}")
     model = d.get("model", "pinhole")
-    if model not in _MODELS:
-        raise InputError(path, f"unknown camera model {model!r}; valid: {', '.join(_MODELS)}")
-    try:
-        k = Intrinsics(
-            width=int(d["width"]),
-            height=int(d["height"]),
-            fx=float(d["fx"]),
-            fy=float(d["fy"]),
-            cx=float(d["cx"]),
-            cy=float(d["cy"]),
-            model=model,
-            dist=tuple(float(v) for v in d.get("dist", [])),
-        )
-    except (TypeError, ValueError) as exc:
-        raise InputError(path, f"bad value ({exc})") from None
-    if k.width <= 0 or k.height <= 0 or k.fx <= 0 or k.fy <= 0:
-        raise InputError(path, "width, height, fx and fy must be positive")
-    if model == "fisheye" and len(k.dist) not in (0, 4):
-        raise InputError(path, f"fisheye model takes 4 coefficients, got {len(k.dist)}")
-    return k
+    if not isinstance(model, str) or model not in _MODELS:
+        raise InputError(path, f"unknown camera model {_shown(model)}; valid: {', '.join(_MODELS)}")
+    width, height = _size(d, "width", path), _size(d, "height", path)
+    fx, fy, cx, cy = (_number(d, k, path) for k in ("fx", "fy", "cx", "cy"))
+    lo, hi = FOCAL_RATIO
+    n = max(width, height)
+    for key, f in (("fx", fx), ("fy", fy)):
+        if not lo * n <= f <= hi * n:
+            raise InputError(path, f"{key} {f:g} px is outside {lo:g}-{hi:g} x the image's larger "
+                             f"side ({n} px): not a focal length in pixels")
+    for key, c, n in (("cx", cx, width), ("cy", cy, height)):
+        if not -n <= c <= 2 * n:
+            raise InputError(path, f"{key} {c:g} px lies more than an image size ({n} px) "
+                             "outside the image")
+    raw = d.get("dist", [])
+    if raw is None:
+        raw = []
+    if not isinstance(raw, list):
+        raise InputError(path, f"dist must be a list of numbers, got {_shown(raw)}")
+    dist = tuple(_number({"dist": v}, "dist", path) for v in raw)
+    if model == "fisheye" and len(dist) not in (0, 4):
+        raise InputError(path, f"fisheye model takes 4 coefficients, got {len(dist)}")
+    if model == "opencv" and len(dist) not in (0, *_OPENCV_DIST):
+        raise InputError(path, f"opencv model takes {', '.join(map(str, _OPENCV_DIST))} "
+                         f"coefficients, got {len(dist)}")
+    if model == "pinhole" and any(dist):
+        raise InputError(path, "pinhole model takes no distortion; use model opencv or fisheye "
+                         "for dist coefficients")
+    return Intrinsics(width=width, height=height, fx=fx, fy=fy, cx=cx, cy=cy, model=model,
+                      dist=dist)
 
 
 def write_intrinsics(path: str | Path, k: Intrinsics) -> None:

@@ -256,12 +256,8 @@ def crop_to_dir(recon_dir: str | Path, out_dir: str | Path, *,
     if not recon_dir.is_dir():
         raise InputError(recon_dir, "reconstruction folder not found (make one with "
                          "`colonmatch reconstruct`)")
-    src, dst = recon_dir.resolve(), out_dir.resolve()
-    if dst == src or dst in src.parents:
-        raise InputError(out_dir, f"holds the reconstruction folder {recon_dir}: writing it "
-                         "would delete the input; choose another --out")
     cloud_path = recon_dir / CLOUD_FILE
-    with atomic_dir(out_dir, overwrite=overwrite) as tmp:
+    with atomic_dir(out_dir, overwrite=overwrite, inputs=(recon_dir,), command="crop") as tmp:
         if not cloud_path.is_file():
             raise InputError(cloud_path, "missing: not a reconstruction folder")
         _, T_world_cam = read_tum(recon_dir / "poses.txt")

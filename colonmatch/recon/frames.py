@@ -8,6 +8,7 @@ to 960×270. The same resampling is applied to the intrinsics, so that pixels an
 from __future__ import annotations
 
 import dataclasses
+import re
 from pathlib import Path
 
 import cv2
@@ -61,28 +62,67 @@ class Frames:
         return len(self.gray)
 
 
+def natural_key(name: str) -> tuple:
+    """Sort key that orders the numbers in a name as numbers: ``2.png`` before ``10.png``."""
+    parts = re.split(r"([0-9]+)", name.lower())     # text, number, text, ...
+    return (tuple(int(p) if i % 2 else p for i, p in enumerate(parts)), name)
+
+
 def read_raw_frames(source: str | Path) -> list[np.ndarray]:
-    """Read a video file or a folder of images (sorted by name) as a list of BGR/gray arrays."""
+    """Read a video file or a folder of images as a list of BGR/gray arrays.
+
+    A folder's images are taken in natural order (``frame2.png`` before ``frame10.png``) and
+    must share one size and pixel type. The frames must show motion: a video of identical
+    frames holds no parallax to reconstruct from.
+
+    Raises:
+        InputError: naming the folder, video or first odd image, and what is wrong.
+    """
     path = Path(source)
     if path.is_dir():
-        files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        files = sorted((p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES),
+                       key=lambda p: natural_key(p.name))
         if not files:
             raise InputError(path, f"no images ({', '.join(IMAGE_SUFFIXES)}) in the folder")
-        out = []
+        frames = []
         for f in files:
             img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
             if img is None:
                 raise InputError(f, "cannot be read as an image")
-            out.append(img)
-        return out
-    if not path.is_file():
+            if frames and (img.shape != frames[0].shape or img.dtype != frames[0].dtype):
+                raise InputError(f, f"is {_describe(img)}, but {files[0].name} is "
+                                 f"{_describe(frames[0])}: the frames must share one size and type")
+            frames.append(img)
+    elif not path.is_file():
         raise InputError(path, "frames not found (expected a video file or an image folder)")
-    frames = _read_video_cv2(path)
-    if not frames:
-        frames = _read_video_ffmpeg(path)
-    if not frames:
-        raise InputError(path, "no frames could be decoded from the video")
+    else:
+        frames = _read_video_cv2(path)
+        if not frames:
+            frames = _read_video_ffmpeg(path)
+        if not frames:
+            raise InputError(path, "no frames could be decoded from the video")
+    _check_motion(frames, path)
     return frames
+
+
+def _describe(img: np.ndarray) -> str:
+    channels = 1 if img.ndim == 2 else img.shape[2]
+    return f"{img.shape[1]}×{img.shape[0]} {img.dtype} with {channels} channel(s)"
+
+
+def _check_motion(frames: list[np.ndarray], source) -> None:
+    """InputError when every frame equals the first (within 1 gray level, codec rounding).
+
+    Stops at the first frame that differs, usually the second: one frame's comparison.
+    """
+    if len(frames) < 2:
+        return                              # prepare_frames reports too few frames
+    first = frames[0]
+    for img in frames[1:]:
+        if img.shape != first.shape or cv2.absdiff(img, first).max() > 1:
+            return
+    raise InputError(source, f"no motion: the {len(frames)} frames are identical, "
+                     "nothing to reconstruct from")
 
 
 def _read_video_cv2(path: Path) -> list[np.ndarray]:

@@ -11,7 +11,7 @@ import numpy as np
 import open3d as o3d
 
 from colonmatch.errors import InputError
-from colonmatch.io.atomic import atomic_dir
+from colonmatch.io.atomic import atomic_dir, check_output
 from colonmatch.io.intrinsics import Intrinsics, read_intrinsics
 from colonmatch.io.trajectory import read_tum, write_tum
 from colonmatch.recon.frames import Frames, FrameSettings, load_frames
@@ -51,6 +51,21 @@ class ReconSettings:
     ref_stride: int = 4
     depth_margin: float = 1.3
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        from numbers import Integral
+
+        def whole(v) -> bool:
+            return isinstance(v, Integral) and not isinstance(v, bool)
+
+        if not whole(self.ref_stride) or self.ref_stride < 1:
+            raise InputError("--stride", f"must be a whole number >= 1 (a depth map every STRIDE "
+                             f"frames), got {self.ref_stride!r}")
+        if not whole(self.seed) or self.seed < 0:
+            raise InputError("--seed", f"must be a whole number >= 0, got {self.seed!r}")
+        if not 1.0 <= self.depth_margin < float("inf"):
+            raise InputError("depth_margin", f"must be >= 1 (it widens the depth range), "
+                             f"got {self.depth_margin!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,10 +115,19 @@ def _read_poses(poses, n_frames: int) -> tuple[np.ndarray, np.ndarray | None, st
     return T, stamps, name
 
 
+def _named(given, other: str, folder: Path, absolute: bool) -> str:
+    """An input path as reconstruction.json names it; ``other`` when it was not a path."""
+    from colonmatch.io.paths import recorded_path
+
+    if isinstance(given, (str, Path)):
+        return recorded_path(given, folder, absolute=absolute)
+    return str(other)
+
+
 def reconstruct(frames, intrinsics: Intrinsics | str | Path, out_dir: str | Path, *,
                 poses: np.ndarray | str | Path | None = None,
                 settings: ReconSettings = ReconSettings(), overwrite: bool = False,
-                callback=None) -> ReconResult:
+                record_paths: bool = False, callback=None) -> ReconResult:
     """Dense reconstruction of a colonoscope sweep (Roth et al. 2014, Sec. 2.2).
 
     Args:
@@ -111,15 +135,17 @@ def reconstruct(frames, intrinsics: Intrinsics | str | Path, out_dir: str | Path
         intrinsics: of the full-resolution frames (or a JSON path).
         out_dir: receives cloud.ply, poses.txt, depth/NNNNNN.npy, reconstruction.json.
         poses: T_world_cam per frame, (N, 4, 4) or a TUM file; None = track the camera.
+        record_paths: name the frames and the TUM file by absolute paths in
+            reconstruction.json; by default as :mod:`colonmatch.io.paths` says (relative to
+            ``out_dir``, or by name), since input paths often hold a patient's name.
         callback: called as ``callback(ref_index, DepthMap)`` after each depth map.
 
     Raises:
         InputError: bad frames, intrinsics, poses or output folder; nothing is written.
     """
     out_dir = Path(out_dir)
-    if out_dir.is_dir() and any(out_dir.iterdir()) and not overwrite:
-        raise InputError(out_dir, "output folder exists and is not empty "
-                         "(pass --overwrite to replace it)")
+    inputs = (frames, intrinsics, poses)    # atomic_dir checks the paths among them
+    check_output(out_dir, inputs=inputs, overwrite=overwrite)   # before the work, not after
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     k_full = intrinsics if isinstance(intrinsics, Intrinsics) else read_intrinsics(intrinsics)
@@ -177,17 +203,18 @@ def reconstruct(frames, intrinsics: Intrinsics | str | Path, out_dir: str | Path
         raise InputError(fr.source, "no pixel passed the depth checks: nothing to reconstruct "
                          "(too little texture, motion or overlap)")
 
-    with atomic_dir(out_dir, overwrite=overwrite) as tmp:
+    with atomic_dir(out_dir, overwrite=overwrite, inputs=inputs, command="reconstruct") as tmp:
         o3d.io.write_point_cloud(str(tmp / "cloud.ply"), fused.cloud)
         write_tum(tmp / "poses.txt", stamps if stamps is not None
                   else np.arange(len(fr), dtype=float), T_world_cam)
         (tmp / "depth").mkdir()
         for r, d in depth.items():
             np.save(tmp / "depth" / f"{r:06d}.npy", d.astype(np.float32))
+        # Named from out_dir, not tmp (tmp lies beside it: the same ".." away); run_case's
+        # out_dir is its own tmp/recon, which lies as far from the case as result/recon.
         write_recon_record(tmp, ReconRecord(
-            source=str(fr.source), intrinsics=fr.intrinsics,
-            poses="tracked" if poses is None else str(poses if isinstance(poses, (str, Path))
-                                                      else "given"),
+            source=_named(frames, fr.source, out_dir, record_paths), intrinsics=fr.intrinsics,
+            poses="tracked" if poses is None else _named(poses, "given", out_dir, record_paths),
             depth_range=tuple(depth_range), reference_frames=tuple(refs),
             n_points=len(fused.cloud.points), voxel_size=fused.voxel_size,
             settings=json.loads(json.dumps(dataclasses.asdict(settings), default=str)),

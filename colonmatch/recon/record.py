@@ -14,9 +14,13 @@ RECORD_FILE = "reconstruction.json"
 
 @dataclasses.dataclass(frozen=True)
 class ReconRecord:
-    """Attributes:
-        source: the frames' source (video file or image folder) as given.
-        poses: ``tracked``, ``given`` or the TUM file the poses came from.
+    """Paths are named by :func:`colonmatch.io.paths.recorded_path` from the reconstruction
+    folder (absolute only when asked for): read them with :meth:`path`.
+
+    Attributes:
+        source: the frames' source (video file or image folder), or ``frames`` when they
+            were given as arrays.
+        poses: ``tracked``, ``given`` (arrays) or the TUM file the poses came from.
         intrinsics: the processed frames' pinhole intrinsics (field and resize applied).
         depth_range: (near, far) of the sweep, in the poses' units.
         reference_frames: frame indices that have a depth map.
@@ -39,6 +43,18 @@ class ReconRecord:
     @property
     def tracked(self) -> bool:
         return self.poses == "tracked"
+
+    def path(self, name: str, folder: str | Path) -> Path | None:
+        """``source`` or ``poses`` of the reconstruction in ``folder`` as a path to open (it
+        may not exist: an input recorded by name alone); None for tracked or given poses."""
+        from colonmatch.io.paths import resolve_recorded
+
+        if name not in ("source", "poses"):
+            raise KeyError(f"no path {name!r} in {RECORD_FILE}; valid: source, poses")
+        value = getattr(self, name)
+        if name == "poses" and value in ("tracked", "given"):
+            return None
+        return resolve_recorded(value, folder)
 
 
 def write_recon_record(folder: str | Path, record: ReconRecord) -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 
 import numpy as np
 
@@ -37,13 +37,34 @@ def parallel_map(fn: Callable, items: Sequence, *, settings: ScoreSettings,
                 out.append(timed(x))
                 bar.update()
         else:
-            with ThreadPoolExecutor(settings.workers) as pool:
-                futures = [pool.submit(timed, x) for x in items]
-                for f in futures:
-                    f.add_done_callback(lambda _: bar.update())
-                out = [f.result() for f in futures]
+            out = _on_threads(timed, items, settings.workers, bar)
     finally:
         bar.close()
         if limit is not None:
             limit.restore_original_limits()
     return [v for v, _ in out], np.array([t for _, t in out], float)
+
+
+def _on_threads(timed: Callable, items: Sequence, workers: int, bar) -> list:
+    """The values of ``timed`` over ``items`` on ``workers`` threads, in order.
+
+    An error in one item, or a signal (Ctrl-C, SIGTERM: the CLI raises it in this, the main
+    thread), cancels the items not started and returns at once; the threads finish only the
+    item each has in hand. The short waits are what let the signal in promptly.
+    """
+    pool = ThreadPoolExecutor(workers)
+    try:
+        futures = [pool.submit(timed, x) for x in items]
+        for f in futures:
+            f.add_done_callback(lambda _: bar.update())
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, timeout=0.25, return_when=FIRST_EXCEPTION)
+            failed = [f for f in futures if f in done and f.exception() is not None]
+            if failed:
+                failed[0].result()          # the first failed item's error
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
+    return [f.result() for f in futures]

@@ -8,6 +8,7 @@ fixed" means scale 1 for every method and every patch.
 from __future__ import annotations
 
 import dataclasses
+import numbers
 
 from colonmatch.registration.cpd import CPDSettings
 from colonmatch.registration.cpd_search import SearchSettings
@@ -29,6 +30,21 @@ class ScoreSettings:
     seed: int = 0
     workers: int = 2
     progress: bool = True
+
+    def __post_init__(self) -> None:
+        from colonmatch.errors import InputError
+
+        if not _whole(self.workers) or self.workers < 1:
+            raise InputError("--workers", f"must be a whole number >= 1 (threads), got {self.workers!r}")
+        if not _whole(self.seed) or self.seed < 0:
+            raise InputError("--seed", f"must be a whole number >= 0, got {self.seed!r}")
+        if not 0 < self.inlier_mm < float("inf"):
+            raise InputError("inlier_mm", f"must be a finite distance > 0 mm, got {self.inlier_mm!r}")
+
+
+def _whole(value) -> bool:
+    """An integer (numpy's too), not a bool."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
 def resolve_score_settings(settings: ScoreSettings = ScoreSettings(), *,

@@ -4,6 +4,11 @@ Each case's result folder is written atomically by `run_case`, so a folder with 
 is finished: after a crash the batch skips it and loses nothing. ``rescore`` names methods to
 score again in finished folders (after a change to them: `colonmatch.run.rescore`). The table is rebuilt from
 the finished folders at the end of every batch (CSV, one row per case, pose mode and method).
+
+Paths in what a batch writes follow :mod:`colonmatch.io.paths`: ``results.csv`` names cases
+by folder name, and a failed case's one-line reason there, with its traceback in
+``batch.log`` beside it, names paths relative to the batch folder (absolute ones only with
+``record_paths``).
 """
 
 from __future__ import annotations
@@ -14,7 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from colonmatch.errors import InputError
-from colonmatch.run.pipeline import RUN_METHODS, RunSettings
+from colonmatch.run.pipeline import POSE_MODES, RUN_METHODS, RunSettings
 
 TABLE_FIELDS = ("case", "poses", "method", "best_patch", "best_label", "correct_polyp", "correct_patch",
                 "correct_rank", "top1", "top5", "top1_reported", "sigma_correct_mm",
@@ -29,17 +34,45 @@ class BatchJob:
 
 
 @dataclasses.dataclass(frozen=True)
+class CaseFailure:
+    """A case (and pose mode) that failed: ``reason`` is one line, paths as results.csv
+    names them; the traceback is in batch.log."""
+
+    case: str
+    poses: str
+    reason: str
+
+
+@dataclasses.dataclass(frozen=True)
 class BatchResult:
     table: Path
     n_done: int
     n_skipped: int
     n_failed: int
+    failures: tuple[CaseFailure, ...] = ()
+
+    @property
+    def log(self) -> Path:
+        return self.table.with_name(LOG_FILE)
 
 
-def _run_one(job: BatchJob, methods: tuple[str, ...]) -> dict:
-    """One case on a worker; failures come back as a status line, not an exception."""
+LOG_FILE = "batch.log"
+
+
+def _outcome(job: BatchJob, reason: str | None, tb: str = "") -> dict:
+    return {"case": str(job.case), "poses": job.poses, "reason": reason, "traceback": tb}
+
+
+def _failure(job: BatchJob, exc: Exception, what: str) -> dict:
+    """A one-line reason for results.csv, the traceback for batch.log."""
     import traceback
 
+    line = str(exc) if isinstance(exc, InputError) else f"{type(exc).__name__}: {exc}"
+    return _outcome(job, f"{what}: {' '.join(line.split())}", traceback.format_exc())
+
+
+def _run_one(job: BatchJob, methods: tuple[str, ...], record_paths: bool = False) -> dict:
+    """One case on a worker; failures come back as an outcome, not an exception."""
     from colonmatch.run.pipeline import run_case
 
     try:
@@ -47,33 +80,50 @@ def _run_one(job: BatchJob, methods: tuple[str, ...]) -> dict:
 
         # One batch progress bar, not one per patch loop of every worker.
         settings = RunSettings(poses=job.poses, methods=methods, score=ScoreSettings(progress=False))
-        run_case(job.case, job.out, settings=settings, echo=lambda *_: None)
-        return {"case": str(job.case), "poses": job.poses, "status": "ok"}
+        run_case(job.case, job.out, settings=settings, record_paths=record_paths,
+                 echo=lambda *_: None)
+        return _outcome(job, None)
     except InputError as exc:
-        return {"case": str(job.case), "poses": job.poses, "status": f"input error: {exc}"}
+        return _failure(job, exc, "input error")
     except Exception as exc:  # a crash in one case must not stop the batch
-        tb = traceback.format_exc(limit=-3).replace("\n", " | ")   # where it failed
-        return {"case": str(job.case), "poses": job.poses, "status": f"failed: {exc!r} {tb}"}
+        return _failure(job, exc, "failed")
 
 
 def _rescore_one(job: BatchJob, methods: tuple[str, ...]) -> dict:
-    """Rescore ``methods`` in one finished folder on a worker; failures come back as status."""
+    """Rescore ``methods`` in one finished folder on a worker; failures come back as outcome."""
     from colonmatch.registration.settings import ScoreSettings
     from colonmatch.run.rescore import rescore_result
 
     try:
-        rescore_result(job.out, methods, settings=RunSettings(score=ScoreSettings(progress=False)))
-        return {"case": str(job.case), "poses": job.poses, "status": "ok"}
+        rescore_result(job.out, methods, settings=RunSettings(score=ScoreSettings(progress=False)),
+                       case_dir=job.case)
+        return _outcome(job, None)
     except Exception as exc:  # one bad folder must not stop the batch
-        return {"case": str(job.case), "poses": job.poses, "status": f"rescore failed: {exc!r}"}
+        return _failure(job, exc, "rescore failed")
 
 
-def rows_of(result_dir: Path, case: str, poses: str) -> list[dict]:
-    """Table rows of one finished result folder (one per method)."""
+def _check_names(methods: Sequence[str], rescore: Sequence[str], poses: Sequence[str]) -> None:
+    """Unknown methods and pose modes are InputErrors before any case or cluster starts."""
+    from colonmatch.registration.methods import get_method
+
+    if not methods:
+        raise InputError("--method", "no methods to score with")
+    for m in (*methods, *rescore):
+        get_method(m)
+    for p in poses:
+        if p not in POSE_MODES:
+            raise InputError("--poses", f"unknown pose mode {p!r}; valid: {', '.join(POSE_MODES)}")
+
+
+def rows_of(result_dir: Path, case: str, poses: str, *,
+            case_dir: str | Path | None = None) -> list[dict]:
+    """Table rows of one finished result folder (one per method); ``case_dir``: where the
+    case folder is, if not where run.json says (:meth:`RunRecord.path`)."""
     from colonmatch.scoring import load_paper_figures, load_run_record, load_summary, target_polyp
 
     summary = load_summary(result_dir / "score")
-    truth_polyp = target_polyp(load_run_record(result_dir).truth)
+    truth_polyp = target_polyp(load_run_record(result_dir).path("truth", result_dir,
+                                                                case_dir=case_dir))
     out = []
     for f in load_paper_figures(result_dir):
         s = summary[f.method]
@@ -94,8 +144,13 @@ def rows_of(result_dir: Path, case: str, poses: str) -> list[dict]:
 
 def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequence[str] = ("gt",),
               methods: Sequence[str] = RUN_METHODS, scheduler: str | None = None, workers: int = 1,
-              progress: bool = True, rescore: Sequence[str] = ()) -> BatchResult:
+              progress: bool = True, rescore: Sequence[str] = (),
+              record_paths: bool = False) -> BatchResult:
     """Run every case with every pose mode; resumable; returns where the table is.
+
+    A case that fails does not stop the others: it is a :class:`CaseFailure` of the result,
+    a row of the table and a traceback in batch.log. Bad arguments (an unknown method or pose
+    mode, a missing case folder) are an InputError before any case or cluster starts.
 
     Args:
         cases: case folders (what `colonmatch phantom` writes).
@@ -104,10 +159,12 @@ def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequen
             ``workers`` single-threaded processes.
         rescore: methods to score again in the folders already finished (those whose
             recorded settings for the method are not the current ones).
+        record_paths: each run names its inputs by absolute paths (`run_case`), and so do
+            the failures.
     """
-    from dask.distributed import Client, LocalCluster, as_completed
-    from tqdm import tqdm
+    from colonmatch.io.atomic import resumable_dir
 
+    _check_names(methods, rescore, poses)
     out_dir = Path(out_dir)
     cases = [Path(c) for c in cases]
     for c in cases:
@@ -116,7 +173,7 @@ def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequen
     names = [c.name for c in cases]
     if len(set(names)) != len(names):
         raise InputError("cases", "two case folders share a name; results would collide")
-    (out_dir / "cases").mkdir(parents=True, exist_ok=True)
+    (resumable_dir(out_dir, inputs=cases, command="batch") / "cases").mkdir(exist_ok=True)
     jobs, redo, skipped = [], [], 0
     for c in cases:
         for p in poses:
@@ -124,11 +181,15 @@ def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequen
             if (res / "run.json").is_file():
                 skipped += 1
                 if rescore:
-                    redo.append(BatchJob(c.resolve(), p, res))
+                    redo.append(BatchJob(c.resolve(), p, res.resolve()))
                 continue
-            jobs.append(BatchJob(c.resolve(), p, res))
+            jobs.append(BatchJob(c.resolve(), p, res.resolve()))
     failed: list[dict] = []
+    n_run_failed = 0
     if jobs or redo:
+        from dask.distributed import Client, LocalCluster, as_completed
+        from tqdm import tqdm
+
         if scheduler:
             client = Client(scheduler)
             cluster = None
@@ -138,17 +199,54 @@ def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequen
             client = Client(cluster)
         try:
             futures = [client.submit(_rescore_one, j, tuple(rescore), pure=False) for j in redo]
-            futures += [client.submit(_run_one, j, tuple(methods), pure=False) for j in jobs]
+            runs = [client.submit(_run_one, j, tuple(methods), record_paths, pure=False)
+                    for j in jobs]
+            run_keys = {f.key for f in runs}
+            futures += runs
             for fut in tqdm(as_completed(futures), total=len(futures), desc="batch", disable=not progress):
                 r = fut.result()
-                if r["status"] != "ok":
-                    failed.append(r)
+                if r["reason"] is not None:
+                    failed.append(_redacted(r, out_dir, record_paths))
+                    n_run_failed += fut.key in run_keys
         finally:
             client.close()
             if cluster is not None:
                 cluster.close()
     table = _write_table(out_dir, cases, poses, failed)
-    return BatchResult(table, len(jobs) - len(failed), skipped, len(failed))
+    failures = tuple(CaseFailure(Path(f["case"]).name, f["poses"], f["reason"]) for f in failed)
+    _write_log(out_dir / LOG_FILE, failed)
+    return BatchResult(table, len(jobs) - n_run_failed, skipped, len(failures), failures)
+
+
+def _redacted(outcome: dict, out_dir: Path, record_paths: bool) -> dict:
+    """The outcome with its case's and the batch folder's paths named as the batch folder
+    names them (:mod:`colonmatch.io.paths`): messages and tracebacks hold absolute ones."""
+    import re
+
+    from colonmatch.io.paths import recorded_path
+
+    swaps = {str(Path(p).resolve()): recorded_path(p, out_dir, absolute=record_paths)
+             for p in (outcome["case"], out_dir)}
+
+    def redact(text: str) -> str:
+        for absolute in sorted(swaps, key=len, reverse=True):     # the case may lie inside
+            # Whole path components only: /data/b is not the start of /data/bx.
+            text = re.sub(re.escape(absolute) + r"(?=$|[/\\\s'\":,;)\]])",
+                          lambda _, name=swaps[absolute]: name, text)
+        return text
+
+    return {**outcome, "reason": redact(outcome["reason"]),
+            "traceback": redact(outcome["traceback"])}
+
+
+def _write_log(path: Path, failed: list[dict]) -> None:
+    """batch.log: each failure of this batch with its traceback (written every batch)."""
+    from colonmatch.io.atomic import atomic_path
+
+    text = "".join(f"{Path(f['case']).name} (poses {f['poses']}): {f['reason']}\n"
+                   f"{f['traceback'].rstrip()}\n\n" for f in failed) or "no case failed\n"
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
 
 
 def _write_table(out_dir: Path, cases, poses, failed: list[dict]) -> Path:
@@ -159,9 +257,9 @@ def _write_table(out_dir: Path, cases, poses, failed: list[dict]) -> Path:
         for p in poses:
             res = out_dir / "cases" / f"{c.name}__{p}"
             if (res / "run.json").is_file():
-                rows += rows_of(res, c.name, p)
+                rows += rows_of(res, c.name, p, case_dir=c)
     for f in failed:
-        rows.append({"case": Path(f["case"]).name, "poses": f["poses"], "status": f["status"]})
+        rows.append({"case": Path(f["case"]).name, "poses": f["poses"], "status": f["reason"]})
     path = out_dir / "results.csv"
     with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=TABLE_FIELDS, restval="")

@@ -8,12 +8,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from colonmatch.errors import InputError
 from colonmatch.run.pipeline import RunResult, RunSettings, run_case
 
 
 def run_demo(out: str | Path = "demo_out", *, seed: int = 0, poses: str = "gt",
-             phantom: dict | None = None, overwrite: bool = False, echo=print) -> RunResult:
+             phantom: dict | None = None, overwrite: bool = False, record_paths: bool = False,
+             echo=print) -> RunResult:
     """Make the `paper` phantom in ``out/case`` and run the pipeline on it into ``out/result``.
 
     Args:
@@ -21,19 +21,18 @@ def run_demo(out: str | Path = "demo_out", *, seed: int = 0, poses: str = "gt",
         phantom: overrides of the phantom's settings (e.g. ``width``, ``height``,
             ``n_frames``); default the paper's 1920×540, 48 frames.
         overwrite: replace ``out/case`` and ``out/result``; anything else in ``out`` is kept.
+        record_paths: the result names the case by absolute paths, not as ``../case``
+            (`run_case`).
     """
+    from colonmatch.io.atomic import check_output
     from data_tools.phantom import make_phantom
 
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InputError(out, "exists and is not a folder")
-    taken = [p for p in (out / "case", out / "result") if p.exists()]
-    if taken and not overwrite:
-        raise InputError(taken[0], "exists (pass --overwrite to replace the demo's case and "
-                         "result)")
+    for folder in (out / "case", out / "result"):   # both, before the phantom is made
+        check_output(folder, overwrite=overwrite)
     echo("[0/5] phantom (paper preset)")
     ph = make_phantom(out / "case", seed=seed, preset="paper", overwrite=overwrite,
                       **(phantom or {}))
     echo(f"      {ph.size_bytes / 1e6:.0f} MB, {ph.time_s:.1f} s")
     return run_case(out / "case", out / "result", settings=RunSettings(poses=poses),
-                    overwrite=overwrite, echo=echo)
+                    overwrite=overwrite, record_paths=record_paths, echo=echo)

@@ -21,6 +21,8 @@ from colonmatch.registration.settings import ScoreSettings, resolve_score_settin
 from colonmatch.run.case import find_case
 
 RUN_METHODS = ("matcher", "cpd", "icp-point", "icp-plane", "gicp")
+POSE_MODES = ("auto", "track", "gt")            # or a TUM file (RunSettings.poses)
+INPUT_NAMES = ("ct", "frames", "intrinsics", "poses", "annotations", "truth")   # run.json
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,16 +58,22 @@ class RunResult:
 
 
 def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings = RunSettings(),
-             overwrite: bool = False, echo=print) -> RunResult:
+             overwrite: bool = False, record_paths: bool = False, echo=print) -> RunResult:
     """The whole pipeline on one case folder; writes ``out_dir`` atomically.
 
     ``out_dir`` gets ``ctc/``, ``recon/``, ``crop/``, ``score/``, ``report.md``,
     ``report.html``, ``figures/``, ``paper_figures.json`` and ``run.json``.
+
+    Args:
+        record_paths: name the inputs by absolute paths in run.json, reconstruction.json and
+            the report; by default they are named as :mod:`colonmatch.io.paths` says (relative
+            to the result, or by name), since input paths often hold a patient's name.
     """
     import numpy as np
 
     from colonmatch.ctc import extract_ctc
     from colonmatch.ctc.annotations import read_annotations
+    from colonmatch.io.paths import recorded_path
     from colonmatch.recon import reconstruct
     from colonmatch.recon.crop import crop_to_dir
     from colonmatch.registration.methods import get_method
@@ -85,7 +93,9 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
     metric = is_metric(settings, poses_given=case.poses is not None)
     out_dir = Path(out_dir)
     timings: dict[str, float] = {}
-    with atomic_dir(out_dir, overwrite=overwrite) as tmp:
+    # The files run reads, not the case folder: a result may go inside it (case/result).
+    inputs = (case.ct, case.frames, case.intrinsics, case.poses, case.annotations, case.truth)
+    with atomic_dir(out_dir, overwrite=overwrite, inputs=inputs, command="run") as tmp:
         # 1. CT colonography: lumen, wall mesh and labelled patches.
         echo(f"[1/5] CTC patches from {case.ct.name}")
         t = time.perf_counter()
@@ -97,7 +107,7 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
         echo(f"[2/5] OC reconstruction of {case.frames.name} (poses: {pose_note})")
         t = time.perf_counter()
         recon = reconstruct(case.frames, case.intrinsics, tmp / "recon", poses=case.poses,
-                            settings=settings.recon)
+                            settings=settings.recon, record_paths=record_paths)
         timings["reconstruct"] = time.perf_counter() - t
         echo(f"      {len(recon.cloud.points)} points, {timings['reconstruct']:.1f} s")
         # 3. The OC view around the polyp: the region the sweep fixates, as wide as a CTC
@@ -126,16 +136,22 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
         write_paper_figures(tmp, figures)
         diameters = ({p.polyp_id: p.diameter_mm for p in read_annotations(case.annotations).polyps}
                      if case.annotations else {})
+        # The case as this folder names it, its inputs as the case folder does (run.json's
+        # format); the final folder, not tmp, is what the paths are relative to.
+        case_name = recorded_path(case.root, out_dir, absolute=record_paths)
+        named = {k: None if getattr(case, k) is None
+                 else recorded_path(getattr(case, k), case.root, absolute=record_paths)
+                 for k in INPUT_NAMES}
         timings["report"] = 0.0          # the report's own table lists it; measured below
         report = write_report(tmp, table=table, figures=figures,
                               cloud_world=np.asarray(recon.cloud.points),
-                              T_world_cam=recon.T_world_cam, timings=timings, final_dir=out_dir,
-                              case_name=str(case.root), diameters=diameters)
+                              T_world_cam=recon.T_world_cam, timings=timings,
+                              view_dir=recorded_path(out_dir, out_dir, absolute=record_paths),
+                              case_name=case_name, diameters=diameters)
         timings["report"] = time.perf_counter() - t
-        write_run_record(tmp, RunRecord(
-            case=str(Path(case_dir).resolve()),
-            inputs={k: (str(v) if v is not None else None)
-                    for k, v in dataclasses.asdict(case).items()},
-            metric=metric, settings=json.loads(json.dumps(dataclasses.asdict(settings), default=str)),
-            timings_s=timings))
+        resolved = json.loads(json.dumps(dataclasses.asdict(settings), default=str))
+        if settings.poses not in POSE_MODES:        # a TUM file: named as inputs.poses is
+            resolved["poses"] = named["poses"]
+        write_run_record(tmp, RunRecord(case=case_name, inputs=named, metric=metric,
+                                        settings=resolved, timings_s=timings))
     return RunResult(out_dir, timings, table.summary(), figures, out_dir / report.name)

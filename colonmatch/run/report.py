@@ -63,13 +63,16 @@ def _fig5(cloud_pts: np.ndarray, T_world_cam: np.ndarray, path: Path) -> None:
 
 
 def write_report(out: Path, *, table, figures, cloud_world: np.ndarray, T_world_cam: np.ndarray,
-                 timings: dict, final_dir: Path, case_name: str,
+                 timings: dict, view_dir: str, case_name: str,
                  diameters: dict[int, float]) -> Path:
     """Write report.md, report.html and figures/ into ``out``; returns the Markdown path.
 
     Args:
         table: the :class:`ScoreTable`; figures: its :func:`paper_figures`.
         cloud_world: (N, 3) the fused OC cloud; T_world_cam: (F, 4, 4) the sweep's poses.
+        view_dir: the result folder for the viewer's command line, and case_name the case
+            folder, both as :func:`colonmatch.io.paths.recorded_path` names them from the
+            result folder (``.`` and ``../case``, unless absolute paths were asked for).
         diameters: polyp id → diameter in mm, where reported.
     """
     figs = out / "figures"
@@ -111,7 +114,10 @@ def write_report(out: Path, *, table, figures, cloud_world: np.ndarray, T_world_
     lines += [f"![sigma {m.name}](figures/fig6_sigma_{m.name}.png)" for m in table.methods]
     lines += ["", "## Timings", "", "| stage | seconds |", "|---|---|"]
     lines += [f"| {k} | {v:.1f} |" for k, v in timings.items()]
-    lines += ["", "## Review in the browser", "", f"    colonmatch view {final_dir}", ""]
+    lines += ["", "## Review in the browser", ""]
+    if not Path(view_dir).is_absolute():
+        lines += ["In the folder of this report:", ""]
+    lines += [f"    colonmatch view {view_dir}", ""]
     md = out / "report.md"
     md.write_text("\n".join(lines) + "\n")
     (out / "report.html").write_text(_to_html(lines))

@@ -30,9 +30,16 @@ def method_fingerprint(settings: RunSettings, method: str, metric: bool) -> str:
 
 
 def rescore_result(result_dir: str | Path, methods: Sequence[str], *,
-                   settings: RunSettings = RunSettings()) -> list[str]:
+                   settings: RunSettings = RunSettings(),
+                   case_dir: str | Path | None = None) -> list[str]:
     """Rescore ``methods`` in the finished run folder ``result_dir``; returns those redone
-    (a method whose recorded fingerprint equals the current one is skipped)."""
+    (a method whose recorded fingerprint equals the current one is skipped).
+
+    Args:
+        case_dir: the run's case folder, for its truth.json (the target polyp); default the
+            one run.json names (:meth:`RunRecord.path`).
+    """
+    from colonmatch.errors import InputError
     from colonmatch.io.atomic import atomic_dir
     from colonmatch.scoring import (
         load_run_record,
@@ -51,15 +58,22 @@ def rescore_result(result_dir: str | Path, methods: Sequence[str], *,
             if run.rescored.get(m) != method_fingerprint(settings, m, run.metric)]
     if not todo:
         return []
+    truth = run.path("truth", res, case_dir=case_dir)
+    if truth is not None and not truth.is_file():
+        # Without it the paper's figures would lose the correct polyp: say so, change nothing.
+        raise InputError(res / "run.json", f"the case's truth ({run.inputs['truth']} in case "
+                         f"{run.case}) is not found from here; pass the case folder, or run "
+                         "the case with --record-paths")
     before = load_score_dir(res / "score")
     new = score_files(res / "crop" / "cloud.ply", res / "ctc", methods=todo,
                       settings=dataclasses.replace(
                           resolve_score_settings(settings.score, metric=run.metric),
                           progress=False))
     table = before.replaced(new)
-    with atomic_dir(res / "score", overwrite=True) as tmp:
+    with atomic_dir(res / "score", overwrite=True, inputs=(res / "crop" / "cloud.ply", res / "ctc"),
+                    command="score") as tmp:
         write_score_dir(tmp, table)
-    write_paper_figures(res, paper_figures(table, target_polyp(run.truth)))
+    write_paper_figures(res, paper_figures(table, target_polyp(truth)))
     timings = {**run.timings_s, **{f"score:{m.name}": m.time_s for m in new.methods}}
     rescored = {**run.rescored, **{m: method_fingerprint(settings, m, run.metric) for m in todo}}
     write_run_record(res, dataclasses.replace(run, timings_s=timings, rescored=rescored))

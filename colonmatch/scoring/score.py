@@ -20,6 +20,11 @@ from colonmatch.registration.settings import ScoreSettings
 from colonmatch.scoring.store import MethodScores, ScoreTable, write_score_dir
 
 DEFAULT_METHODS = ("matcher", "cpd")
+# The largest coordinate a cloud may hold, in its own units: 10 km in mm, far beyond any
+# reconstruction (a tracked cloud's free scale is near 1), and small enough that squared
+# distances and the SVD stay finite in float64 (1e39 overflowed to a LinAlgError).
+MAX_COORDINATE = 1e7
+MIN_CLOUD_POINTS = 10
 
 
 def validate_cloud(points, normals=None, *, source: str = "cloud") -> tuple[np.ndarray,
@@ -37,8 +42,17 @@ def validate_cloud(points, normals=None, *, source: str = "cloud") -> tuple[np.n
         raise InputError(source, "the cloud is empty")
     if not np.isfinite(P).all():
         raise InputError(source, f"{int((~np.isfinite(P).all(1)).sum())} points hold NaN or inf")
-    if len(P) < 10:
-        raise InputError(source, f"only {len(P)} points; registration needs at least 10")
+    big = np.abs(P).max(1) > MAX_COORDINATE
+    if big.any():
+        raise InputError(source, f"{int(big.sum())} point(s) lie beyond {MAX_COORDINATE:g} from the "
+                         f"origin (first: point {int(np.argmax(big))}): broken coordinates")
+    if len(P) < MIN_CLOUD_POINTS:
+        raise InputError(source, f"only {len(P)} points; registration needs at least "
+                         f"{MIN_CLOUD_POINTS}")
+    n_distinct = len(np.unique(P, axis=0))
+    if n_distinct < MIN_CLOUD_POINTS:
+        raise InputError(source, f"only {n_distinct} distinct points among {len(P)}; "
+                         f"registration needs at least {MIN_CLOUD_POINTS}")
     sv = np.linalg.svd(P - P.mean(0), compute_uv=False)
     if sv[1] <= 1e-6 * max(sv[0], 1e-300):
         raise InputError(source, "the points are collinear (or all equal): no surface to match")
@@ -144,15 +158,15 @@ def score_to_dir(cloud_path: str | Path, ctc_dir: str | Path, out_dir: str | Pat
                  methods: Sequence[str] = DEFAULT_METHODS, overwrite: bool = False,
                  settings: ScoreSettings = ScoreSettings()) -> ScoreTable:
     """`colonmatch score`: read the cloud and the CTC folder, score, write ``out_dir``."""
-    from colonmatch.io.atomic import atomic_dir
+    from colonmatch.io.atomic import atomic_dir, check_output
 
     out_dir = Path(out_dir)
     for m in methods:
         get_method(m)
-    if out_dir.is_dir() and any(out_dir.iterdir()) and not overwrite:
-        raise InputError(out_dir, "output folder exists and is not empty (pass --overwrite)")
+    inputs = (cloud_path, ctc_dir)
+    check_output(out_dir, inputs=inputs, overwrite=overwrite)     # before the scoring
     table = score_files(cloud_path, ctc_dir, methods=methods, settings=settings)
-    with atomic_dir(out_dir, overwrite=overwrite) as tmp:
+    with atomic_dir(out_dir, overwrite=overwrite, inputs=inputs, command="score") as tmp:
         write_score_dir(tmp, table)
     return table
 

@@ -272,9 +272,14 @@ def load_paper_figures(folder: str | Path) -> tuple:
 class RunRecord:
     """What ``colonmatch run`` did: its inputs, the resolved settings, the timings.
 
+    Paths are named by :func:`colonmatch.io.paths.recorded_path` (absolute only when the run
+    was asked to record them): read them with :meth:`path`, never as they stand.
+
     Attributes:
-        case: the case folder.
-        inputs: input name (ct, frames, intrinsics, poses, annotations, truth) → path or None.
+        case: the case folder, as the result folder names it (``../case``, ``..``, or its
+            name alone when it lies elsewhere).
+        inputs: input name (ct, frames, intrinsics, poses, annotations, truth) → path as the
+            case folder names it (``ct.nii.gz``), or None.
         metric: whether the OC cloud was taken as metric (scale fixed in scoring).
         settings: the resolved RunSettings (JSON).
         timings_s: stage → seconds.
@@ -288,10 +293,28 @@ class RunRecord:
     timings_s: dict
     rescored: dict = dataclasses.field(default_factory=dict)
 
-    @property
-    def truth(self) -> Path | None:
-        t = self.inputs.get("truth")
-        return Path(t) if t else None
+    def path(self, name: str, result_dir: str | Path, *,
+             case_dir: str | Path | None = None) -> Path | None:
+        """The input ``name`` (``case`` or a key of :attr:`inputs`) of the run in
+        ``result_dir``, as a path to open; None when the run had none.
+
+        Args:
+            case_dir: where the case folder is, when the caller knows (a batch does): it
+                replaces the recorded one, which names only the folder when it lay elsewhere.
+                The path may not exist: a case recorded by name alone is looked for in
+                ``result_dir``.
+        """
+        from colonmatch.io.paths import resolve_recorded
+
+        case = (Path(case_dir).resolve() if case_dir is not None
+                else resolve_recorded(self.case, result_dir))
+        if name == "case":
+            return case
+        if name not in self.inputs:
+            raise KeyError(f"no input {name!r} in run.json; valid: case, "
+                           f"{', '.join(self.inputs)}")
+        given = self.inputs[name]
+        return None if given is None else resolve_recorded(given, case)
 
 
 def write_run_record(folder: str | Path, record: RunRecord) -> None:

@@ -57,7 +57,7 @@ def make_phantom(out_dir: str | Path, *, seed: int = 0, preset: str = "paper", o
     _check(settings)
     colon = make_colon(settings)
     mesh = make_mesh(colon)
-    with atomic_dir(out_dir, overwrite=overwrite) as tmp:
+    with atomic_dir(out_dir, overwrite=overwrite, command="phantom") as tmp:
         bar = tqdm(total=0, desc="phantom", unit="step", disable=not progress, leave=False)
         ct_truth = _write_ct(tmp, colon, settings, bar)
         _write_stl(tmp / "phantom.stl", mesh)

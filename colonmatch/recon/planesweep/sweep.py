@@ -57,19 +57,19 @@ class SweepSettings:
 
     def __post_init__(self) -> None:
         if self.cost not in COSTS:
-            raise InputError("cost", f"unknown cost {self.cost!r}; valid: {', '.join(COSTS)}")
+            raise InputError("--cost", f"unknown cost {self.cost!r}; valid: {', '.join(COSTS)}")
         if self.n_views < 2:
-            raise InputError("views", f"needs at least 2 views, got {self.n_views}")
+            raise InputError("--views", f"needs at least 2 views, got {self.n_views}")
         if self.n_planes < 3:
-            raise InputError("planes", f"needs at least 3 planes, got {self.n_planes}")
+            raise InputError("--planes", f"needs at least 3 planes, got {self.n_planes}")
         if self.window is None:
             object.__setattr__(self, "window", 11 if self.cost == "zncc" else 7)
         if self.window < 1 or self.window % 2 == 0:
             raise InputError("window", f"must be a positive odd number, got {self.window}")
         if self.depth_range is not None:
             near, far = self.depth_range
-            if not (0 < near < far and np.isfinite(far)):
-                raise InputError("depth-range", f"needs 0 < MIN < MAX, got {near:g} {far:g}")
+            if not (0 < near < far < np.inf):
+                raise InputError("--depth-range", f"needs 0 < MIN < MAX, got {near:g} {far:g}")
 
 
 @dataclasses.dataclass(frozen=True)
