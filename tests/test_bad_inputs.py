@@ -447,3 +447,49 @@ def test_settings_dataclasses_check_themselves():
     with pytest.raises(InputError, match="--workers"):
         ScoreSettings(workers=True)
     assert ScoreSettings(workers=np.int64(3)).workers == 3
+
+
+# --- found by trying bad inputs the issue did not name -----------------------------------------
+
+def test_an_empty_dicom_folder_and_a_broken_video_give_one_line(tmp_path, monkeypatch, capfd):
+    """GDCM's and FFmpeg's own warnings on stderr no longer bury the error line."""
+    (tmp_path / "dicom").mkdir()
+    (tmp_path / "dicom" / "notes.txt").write_text("not a slice")
+    _cli(monkeypatch, capfd, ["ctc", tmp_path / "dicom", "--out", tmp_path / "o"],
+         names=tmp_path / "dicom", says="no DICOM series", out=tmp_path / "o")
+    (tmp_path / "v.mp4").write_bytes(b"")
+    (tmp_path / "k.json").write_text(json.dumps(K_JSON))
+    monkeypatch.delenv("OPENCV_FFMPEG_LOGLEVEL", raising=False)
+    _cli(monkeypatch, capfd, ["reconstruct", tmp_path / "v.mp4", "--intrinsics", tmp_path / "k.json",
+                              "--out", tmp_path / "o"],
+         names=tmp_path / "v.mp4", says="no frames", out=tmp_path / "o")
+
+
+def test_odd_arguments_are_named(tmp_path, monkeypatch, capfd):
+    (tmp_path / "cloud_dir").mkdir()
+    (tmp_path / "ctc").mkdir()
+    _cli(monkeypatch, capfd, ["score", tmp_path / "cloud_dir", tmp_path / "ctc", "--out", tmp_path / "o"],
+         names=tmp_path / "cloud_dir", says="is a folder, not a point-cloud file",
+         out=tmp_path / "o")
+    _cli(monkeypatch, capfd, ["view", tmp_path, "--port", "70000"], names="--port",
+         says="0-65535", out=tmp_path / "o")
+    (tmp_path / "case").mkdir()
+    (tmp_path / "case" / "ct.nii.gz").write_bytes(b"")
+    (tmp_path / "case" / "video.mp4").write_bytes(b"")
+    (tmp_path / "case" / "intrinsics.json").write_text(json.dumps(K_JSON))
+    _cli(monkeypatch, capfd, ["run", tmp_path / "case", "--out", tmp_path / "o", "--poses", "gtt"],
+         names="--poses", says="neither a pose mode", out=tmp_path / "o")
+
+
+def test_a_method_named_twice_is_scored_once():
+    from colonmatch.registration.settings import ScoreSettings
+    from colonmatch.scoring import score
+    from data_tools.synthetic.colon import cut_oc_view, extract_patches, synthetic_colon
+
+    colon = synthetic_colon(3, length_mm=60.0, n_polyps=1)
+    patches = extract_patches(colon, n_patches=4, radius_mm=15.0)
+    view = cut_oc_view(colon.mesh, colon.polyp_centers[0], colon.polyp_normals[0], seed=5,
+                       n_points=300)
+    t = score(view.points, patches, methods=("cpd", "cpd"), normals=view.normals,
+              settings=ScoreSettings(progress=False))
+    assert t.method_names == ("cpd",)

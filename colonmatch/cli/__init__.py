@@ -47,9 +47,13 @@ def main() -> None:
     SIGTERM stops as Ctrl-C does: the exception unwinds through the ``atomic_dir`` context
     managers, which remove their temporary folders, so nothing is left behind.
     """
+    import os
     import signal
     import threading
 
+    # FFmpeg's demuxer messages ("moov atom not found") on stderr would bury the one error
+    # line: the error names the file and says what is wrong.
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")     # AV_LOG_QUIET
     _register()
     previous = ({s: signal.signal(s, _interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
                 if threading.current_thread() is threading.main_thread() else {})

@@ -26,8 +26,12 @@ def view(
 
     Only pages from the viewer's own address (and --allow-origin) may connect.
     """
+    from colonmatch.errors import InputError
     from viewer import serve
     from viewer.access import new_token
+
+    if not 0 <= port <= 65535:
+        raise InputError("--port", f"must be 0-65535 (0: any free port), got {port}")
 
     viewer = serve(result, host=host, port=port, block=False, allow_origins=allow_origin,
                    token=new_token() if token else None)

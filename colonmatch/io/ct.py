@@ -81,7 +81,13 @@ def read_ct(path: str | Path) -> CTVolume:
     try:
         if path.is_dir():
             reader = sitk.ImageSeriesReader()
-            ids = reader.GetGDCMSeriesIDs(str(path))
+            # GDCM warns on stderr ("No Series were found") before the error below says so.
+            warn = sitk.ProcessObject.GetGlobalWarningDisplay()
+            sitk.ProcessObject.SetGlobalWarningDisplay(False)
+            try:
+                ids = reader.GetGDCMSeriesIDs(str(path))
+            finally:
+                sitk.ProcessObject.SetGlobalWarningDisplay(warn)
             if not ids:
                 raise InputError(path, "folder holds no DICOM series")
             # The series with most slices is the CT; others are scouts or reformats.

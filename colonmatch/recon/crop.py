@@ -115,7 +115,7 @@ def crop_view(cloud, T_world_cam: np.ndarray, *, settings: CropSettings = CropSe
     if T_world_cam.ndim != 3 or T_world_cam.shape[1:] != (4, 4) or not np.isfinite(T_world_cam).all():
         raise InputError("poses", f"expected finite (N, 4, 4) T_world_cam, got {T_world_cam.shape}")
     if radius is not None and not (math.isfinite(radius) and radius > 0):
-        raise InputError("radius", f"must be a positive length, got {radius}")
+        raise InputError("--radius", f"must be a positive length, got {radius}")
     axes = T_world_cam[:, :3, 2]
     # fixation_point's normal matrix, N·I - Σ d dᵀ: singular when every axis is parallel.
     if np.linalg.eigvalsh(len(axes) * np.eye(3) - axes.T @ axes).min() < 1e-9 * len(axes):

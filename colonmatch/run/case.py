@@ -54,5 +54,6 @@ def find_case(root: str | Path, *, poses: str = "auto") -> Case:
     else:
         pose_file = Path(poses)
         if not pose_file.is_file():
-            raise InputError(pose_file, "trajectory file not found")
+            raise InputError("--poses", f"{poses!r} is neither a pose mode (auto, track, gt) "
+                             "nor a trajectory file")
     return Case(root, ct, frames, intr, pose_file, ann, truth)

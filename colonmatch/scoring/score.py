@@ -90,7 +90,8 @@ def score(cloud, patches, *, methods: Sequence[str] = DEFAULT_METHODS, surface=N
     from colonmatch.registration.init import viewing_direction
     from colonmatch.registration.surface import Surface
 
-    impls = [get_method(m) for m in methods]     # unknown names fail before any work
+    # Unknown names fail before any work; a name given twice is scored once.
+    impls = [get_method(m) for m in dict.fromkeys(methods)]
     P, nrm = validate_cloud(cloud, normals)
     validate_patches(patches)
     surf = Surface(surface) if surface is not None else Surface(
@@ -144,6 +145,8 @@ def read_cloud(path: str | Path):
     from colonmatch.io.ply import read_ply, to_point_cloud
 
     path = Path(path)
+    if path.is_dir():
+        raise InputError(path, "is a folder, not a point-cloud file (.ply, .pcd, .xyz)")
     if not path.is_file():
         raise InputError(path, "no such file")
     if path.suffix.lower() == ".ply":
