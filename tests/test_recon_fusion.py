@@ -3,8 +3,15 @@
 from __future__ import annotations
 
 import numpy as np
+import open3d as o3d
 
-from colonmatch.recon.fusion import FusionSettings, consistency_counts, fuse_depth_maps
+from colonmatch.recon.fusion import (
+    FusionSettings,
+    backproject,
+    consistency_counts,
+    fuse_depth_maps,
+    statistical_inliers,
+)
 from data_tools.synthetic.scenes import plane_scene, sideways_poses
 
 W, H = 120, 80
@@ -59,3 +66,55 @@ def test_fusion_is_scale_free():
     assert len(a.cloud.points) == len(b.cloud.points)
     np.testing.assert_allclose(np.asarray(b.cloud.points) * 100, np.asarray(a.cloud.points),
                                atol=1e-6)
+
+
+def _noisy_cloud(n=3000, seed=0):
+    rng = np.random.default_rng(seed)
+    P = np.column_stack([rng.uniform(0, 10, n), rng.uniform(0, 10, n), rng.normal(0, 0.05, n)])
+    P[: n // 50] += rng.normal(0, 2.0, (n // 50, 3))       # outliers off the sheet
+    return P[rng.permutation(n)]
+
+
+def test_statistical_inliers_are_open3ds():
+    """The same set as Open3D's remove_statistical_outlier, whatever order the search runs in."""
+    P = _noisy_cloud()
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
+    for k, std_ratio in [(20, 2.0), (5, 0.5), (50, 1.0)]:
+        _, expected = cloud.remove_statistical_outlier(k, std_ratio)
+        got = statistical_inliers(P, k, std_ratio, order=np.argsort(P[:, 0]))
+        assert 0 < len(got) < len(P)
+        np.testing.assert_array_equal(got, np.asarray(expected))
+
+
+def _reference_fusion(depths, T, K, s: FusionSettings):
+    """The straightforward fusion: Open3D's filters and normals on the points as they come."""
+    counts = consistency_counts(depths, T, K, n_neighbours=s.n_neighbours,
+                                rel_depth_tol=s.rel_depth_tol)
+    pts = []
+    for j, (d, c) in enumerate(zip(depths, counts, strict=True)):
+        need = min(s.min_consistent, min(j, s.n_neighbours)
+                   + min(len(depths) - 1 - j, s.n_neighbours))
+        X, _ = backproject(np.where(c >= need, d, np.nan), K)
+        pts.append(X @ T[j][:3, :3].T + T[j][:3, 3])
+    voxel = s.voxel_rel * float(np.median(np.concatenate([d[np.isfinite(d)] for d in depths])))
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.concatenate(pts)))
+    cloud = cloud.voxel_down_sample(voxel)
+    cloud, _ = cloud.remove_statistical_outlier(s.outlier_neighbours, s.outlier_std)
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(s.normal_neighbours))
+    return np.asarray(cloud.points), np.asarray(cloud.normals)
+
+
+def test_fusion_equals_the_straightforward_version_bit_for_bit():
+    """Reordering the k-NN steps for speed changes no bit of the cloud (normals up to sign,
+    which the orientation toward the cameras sets)."""
+    _, T, depths = _plane_maps()
+    rng = np.random.default_rng(1)
+    noisy = [d * rng.uniform(0.97, 1.03, d.shape).astype(np.float32) for d in depths]
+    s = FusionSettings(voxel_rel=0.002)
+    P_ref, N_ref = _reference_fusion(noisy, T, K, s)
+    res = fuse_depth_maps(noisy, T, K, settings=s)
+    P, N = np.asarray(res.cloud.points), np.asarray(res.cloud.normals)
+    assert len(P) > 1000
+    np.testing.assert_array_equal(P, P_ref)
+    same_sign = np.einsum("ij,ij->i", N, N_ref) > 0
+    np.testing.assert_array_equal(N, np.where(same_sign[:, None], N_ref, -N_ref))

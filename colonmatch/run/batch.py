@@ -9,13 +9,21 @@ Paths in what a batch writes follow :mod:`colonmatch.io.paths`: ``results.csv`` 
 by folder name, and a failed case's one-line reason there, with its traceback in
 ``batch.log`` beside it, names paths relative to the batch folder (absolute ones only with
 ``record_paths``).
+
+On a cluster (``scheduler``) the workers read the cases and write the results, so both must
+be on a file system every worker sees, under the same paths: jobs carry resolved paths, since
+a worker's working folder is not the client's. A worker lost mid-case (killed, out of memory,
+its node gone) loses nothing: the scheduler runs the case again on another worker (up to
+``distributed.scheduler.allowed-failures`` times, then the case fails and the batch goes on),
+and the lost attempt's temporary folder is removed when the batch ends.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from colonmatch.errors import InputError
@@ -57,6 +65,7 @@ class BatchResult:
 
 
 LOG_FILE = "batch.log"
+CONNECT_TIMEOUT_S = 30      # for the scheduler to answer before the batch gives up on it
 
 
 def _outcome(job: BatchJob, reason: str | None, tb: str = "") -> dict:
@@ -71,15 +80,14 @@ def _failure(job: BatchJob, exc: Exception, what: str) -> dict:
     return _outcome(job, f"{what}: {' '.join(line.split())}", traceback.format_exc())
 
 
-def _run_one(job: BatchJob, methods: tuple[str, ...], record_paths: bool = False) -> dict:
+def _run_one(job: BatchJob, settings: RunSettings, record_paths: bool = False) -> dict:
     """One case on a worker; failures come back as an outcome, not an exception."""
     from colonmatch.run.pipeline import run_case
 
+    if (job.out / "run.json").is_file():
+        # Finished by an earlier attempt whose worker was lost before it could report.
+        return _outcome(job, None)
     try:
-        from colonmatch.registration.settings import ScoreSettings
-
-        # One batch progress bar, not one per patch loop of every worker.
-        settings = RunSettings(poses=job.poses, methods=methods, score=ScoreSettings(progress=False))
         run_case(job.case, job.out, settings=settings, record_paths=record_paths,
                  echo=lambda *_: None)
         return _outcome(job, None)
@@ -89,14 +97,12 @@ def _run_one(job: BatchJob, methods: tuple[str, ...], record_paths: bool = False
         return _failure(job, exc, "failed")
 
 
-def _rescore_one(job: BatchJob, methods: tuple[str, ...]) -> dict:
+def _rescore_one(job: BatchJob, methods: tuple[str, ...], settings: RunSettings) -> dict:
     """Rescore ``methods`` in one finished folder on a worker; failures come back as outcome."""
-    from colonmatch.registration.settings import ScoreSettings
     from colonmatch.run.rescore import rescore_result
 
     try:
-        rescore_result(job.out, methods, settings=RunSettings(score=ScoreSettings(progress=False)),
-                       case_dir=job.case)
+        rescore_result(job.out, methods, settings=settings, case_dir=job.case)
         return _outcome(job, None)
     except Exception as exc:  # one bad folder must not stop the batch
         return _failure(job, exc, "rescore failed")
@@ -144,8 +150,8 @@ def rows_of(result_dir: Path, case: str, poses: str, *,
 
 def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequence[str] = ("gt",),
               methods: Sequence[str] = RUN_METHODS, scheduler: str | None = None, workers: int = 1,
-              progress: bool = True, rescore: Sequence[str] = (),
-              record_paths: bool = False) -> BatchResult:
+              progress: bool = True, rescore: Sequence[str] = (), record_paths: bool = False,
+              settings: RunSettings = RunSettings()) -> BatchResult:
     """Run every case with every pose mode; resumable; returns where the table is.
 
     A case that fails does not stop the others: it is a :class:`CaseFailure` of the result,
@@ -155,12 +161,15 @@ def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequen
     Args:
         cases: case folders (what `colonmatch phantom` writes).
         poses: pose modes for `run_case` (``gt``, ``track``, ``auto``).
-        scheduler: address of an existing Dask scheduler; None starts a LocalCluster with
-            ``workers`` single-threaded processes.
+        scheduler: address of a running Dask scheduler (``tcp://HOST:8786``), whose workers
+            see the cases and ``out_dir`` under the same paths; None starts a LocalCluster
+            with ``workers`` single-threaded processes. An unreachable one is an InputError.
         rescore: methods to score again in the folders already finished (those whose
             recorded settings for the method are not the current ones).
         record_paths: each run names its inputs by absolute paths (`run_case`), and so do
             the failures.
+        settings: every case's settings but its pose mode and methods (``poses``,
+            ``methods``); for rescoring, its score settings.
     """
     from colonmatch.io.atomic import resumable_dir
 
@@ -187,35 +196,68 @@ def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequen
     failed: list[dict] = []
     n_run_failed = 0
     if jobs or redo:
-        from dask.distributed import Client, LocalCluster, as_completed
+        from dask.distributed import as_completed
         from tqdm import tqdm
 
-        if scheduler:
-            client = Client(scheduler)
-            cluster = None
-        else:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, host="127.0.0.1")
-            client = Client(cluster)
-        try:
-            futures = [client.submit(_rescore_one, j, tuple(rescore), pure=False) for j in redo]
-            runs = [client.submit(_run_one, j, tuple(methods), record_paths, pure=False)
-                    for j in jobs]
-            run_keys = {f.key for f in runs}
-            futures += runs
+        # One batch progress bar, not one per patch loop of every worker.
+        score = dataclasses.replace(settings.score, progress=False)
+        with _client(scheduler, workers) as client:
+            futures = {client.submit(_rescore_one, j, tuple(rescore),
+                                     dataclasses.replace(settings, score=score), pure=False): j
+                       for j in redo}
+            runs = {client.submit(_run_one, j, dataclasses.replace(
+                        settings, poses=j.poses, methods=tuple(methods), score=score),
+                        record_paths, pure=False): j for j in jobs}
+            futures.update(runs)
             for fut in tqdm(as_completed(futures), total=len(futures), desc="batch", disable=not progress):
-                r = fut.result()
+                try:
+                    r = fut.result()
+                except Exception as exc:     # KilledWorker: the case took down every worker it met
+                    r = _failure(futures[fut], exc, "failed on the cluster")
                 if r["reason"] is not None:
                     failed.append(_redacted(r, out_dir, record_paths))
-                    n_run_failed += fut.key in run_keys
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+                    n_run_failed += fut in runs
+        _remove_lost_attempts(jobs)
     table = _write_table(out_dir, cases, poses, failed)
     failures = tuple(CaseFailure(Path(f["case"]).name, f["poses"], f["reason"]) for f in failed)
     _write_log(out_dir / LOG_FILE, failed)
     return BatchResult(table, len(jobs) - n_run_failed, skipped, len(failures), failures)
+
+
+@contextlib.contextmanager
+def _client(scheduler: str | None, workers: int) -> Iterator:
+    """A Dask client of the scheduler at ``scheduler``, or of a LocalCluster it owns and closes.
+
+    The scheduler's cluster is not ours: closing the client leaves it and its workers running.
+    """
+    from dask.distributed import Client, LocalCluster
+
+    if not scheduler:
+        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                          dashboard_address=None, host="127.0.0.1") as cluster, \
+                Client(cluster) as client:
+            yield client
+        return
+    try:
+        client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
+    except (OSError, ValueError, TypeError) as exc:
+        raise InputError("--scheduler", f"no Dask scheduler at {scheduler!r}: "
+                         f"{' '.join(str(exc).split())}; start one with `dask scheduler`, or "
+                         "leave --scheduler out to run on this machine") from exc
+    with client:
+        yield client
+
+
+def _remove_lost_attempts(jobs: Sequence[BatchJob]) -> None:
+    """Remove the temporary folders of attempts whose worker died (`atomic_dir` could not).
+
+    Called once every job has come back, so no attempt of this batch is still writing one.
+    """
+    import shutil
+
+    for j in jobs:
+        for tmp in j.out.parent.glob(f".{j.out.name}.*.part"):
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _redacted(outcome: dict, out_dir: Path, record_paths: bool) -> dict:
