@@ -6,8 +6,10 @@ import numpy as np
 
 
 def apply_T(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply a (4, 4) transform to (N, 3) points."""
-    return points @ T[:3, :3].T + T[:3, 3]
+    """Apply a (4, 4) transform to (N, 3) points; a stack T (B, 4, 4) gives (B, N, 3)."""
+    if T.ndim == 2:
+        return points @ T[:3, :3].T + T[:3, 3]
+    return points @ np.swapaxes(T[:, :3, :3], 1, 2) + T[:, None, :3, 3]
 
 
 def quat_to_R(q_xyzw: np.ndarray) -> np.ndarray:
@@ -70,17 +72,22 @@ def rotation_angle_deg(R: np.ndarray) -> float:
 
 
 def umeyama(src: np.ndarray, dst: np.ndarray, *, with_scale: bool = True) -> np.ndarray:
-    """Similarity (or rigid) T minimising |dst - T(src)|^2 (Umeyama 1991). (N, 3) each."""
-    mu_s, mu_d = src.mean(0), dst.mean(0)
-    a, b = src - mu_s, dst - mu_d
-    cov = b.T @ a / len(src)
+    """Similarity (or rigid) T minimising |dst - T(src)|^2 (Umeyama 1991).
+
+    src, dst: (N, 3) each, giving T (4, 4); or stacks (B, N, 3), giving (B, 4, 4), one
+    independent fit per row (the same arithmetic as one at a time).
+    """
+    if src.ndim == 2:
+        return umeyama(src[None], dst[None], with_scale=with_scale)[0]
+    mu_s, mu_d = src.mean(1), dst.mean(1)                       # (B, 3)
+    a, b = src - mu_s[:, None], dst - mu_d[:, None]
+    cov = np.swapaxes(b, 1, 2) @ a / src.shape[1]               # (B, 3, 3)
     U, S, Vt = np.linalg.svd(cov)
-    D = np.eye(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        D[2, 2] = -1
-    R = U @ D @ Vt
-    s = (np.trace(np.diag(S) @ D) / (a**2).sum(1).mean()) if with_scale else 1.0
-    T = np.eye(4)
-    T[:3, :3] = s * R
-    T[:3, 3] = mu_d - s * R @ mu_s
+    D = np.ones_like(S)
+    D[np.linalg.det(U) * np.linalg.det(Vt) < 0, 2] = -1
+    R = U @ (D[:, :, None] * Vt)
+    s = (S * D).sum(1) / (a**2).sum(2).mean(1) if with_scale else np.ones(len(src))
+    T = np.tile(np.eye(4), (len(src), 1, 1))
+    T[:, :3, :3] = s[:, None, None] * R
+    T[:, :3, 3] = mu_d - s[:, None] * (R @ mu_s[:, :, None])[:, :, 0]
     return T

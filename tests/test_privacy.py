@@ -157,7 +157,8 @@ def test_batch_exits_1_naming_each_failed_case(tmp_path, monkeypatch, capsys):
                         lambda host, **kw: cluster(**{**kw, "processes": False}))
     cases = _broken_cases(tmp_path / PATIENT)
     out = tmp_path / "batch"
-    code = _main(monkeypatch, "batch", *map(str, cases), "--out", str(out), "--method", "cpd")
+    code = _main(monkeypatch, "batch", *map(str, cases), "--out", str(out), "--method", "cpd",
+                 "--poses", "gt")
     assert code == 1
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("error:")]
     assert sorted(ln.split()[1] for ln in err) == ["no_poses", "no_video"]

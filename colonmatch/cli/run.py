@@ -34,6 +34,7 @@ def run(
     poses: str = typer.Option("auto", help="auto (trajectory.txt if present, else track), track, gt, or a TUM file."),
     method: list[str] = typer.Option(None, "--method", help="Scoring methods (default: all but pycpd)."),
     overwrite: bool = typer.Option(False, help="Replace OUT if it exists."),
+    workers: int = typer.Option(2, help="Threads for the plane sweep and the scoring (results do not depend on it)."),
     record_paths: bool = typer.Option(False, "--record-paths", help=RECORD_PATHS_HELP),
 ) -> None:
     """Run the whole pipeline on one case: CTC patches, OC reconstruction, scoring, report."""
@@ -41,7 +42,7 @@ def run(
 
     from colonmatch.run import RunSettings, run_case
 
-    settings = RunSettings(poses=poses)
+    settings = RunSettings(poses=poses).with_workers(workers)
     if method:
         settings = dataclasses.replace(settings, methods=tuple(method))
     result = run_case(case, out, settings=settings, overwrite=overwrite,
@@ -53,7 +54,8 @@ def run(
 def demo(
     out: Path = typer.Option(Path("demo_out"), "--out", help="Folder for the phantom and the result."),
     seed: int = typer.Option(0, help="Phantom seed."),
-    poses: str = typer.Option("gt", help="gt (an ideal tracker), track (from the video), or auto."),
+    poses: str = typer.Option("track", help="track (from the video, as the paper did), gt (the phantom's true poses: an oracle), or auto."),
+    workers: int = typer.Option(2, help="Threads for the plane sweep and the scoring (results do not depend on it)."),
     size: str = typer.Option(None, help="Video size WIDTHxHEIGHT (default the paper's 1920x540)."),
     frames: int = typer.Option(None, help="Video frames (default 48)."),
     overwrite: bool = typer.Option(False, help="Replace OUT if it exists."),
@@ -67,14 +69,14 @@ def demo(
     if frames is not None:
         overrides["n_frames"] = frames
     _print_ranking(run_demo(out, seed=seed, poses=poses, phantom=overrides, overwrite=overwrite,
-                            record_paths=record_paths, echo=typer.echo))
+                            record_paths=record_paths, workers=workers, echo=typer.echo))
 
 
 @app.command("batch")
 def batch(
     cases: list[Path] = typer.Argument(..., help="Case folders."),
     out: Path = typer.Option(..., "--out", help="Batch folder (resumable: finished cases are kept)."),
-    poses: list[str] = typer.Option(["gt"], "--poses", help="Pose modes to run each case with (gt, track, auto)."),
+    poses: list[str] = typer.Option(["track"], "--poses", help="Pose modes to run each case with (track: from the video, gt: the case's ground truth as an oracle, auto)."),
     method: list[str] = typer.Option(None, "--method", help="Scoring methods (default: all but pycpd)."),
     scheduler: str = typer.Option(None, help="Address of an existing Dask scheduler."),
     workers: int = typer.Option(1, help="Local Dask worker processes (each uses the machine's cores)."),

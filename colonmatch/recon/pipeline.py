@@ -30,6 +30,7 @@ from colonmatch.recon.tracking import (
     estimate_depth_range,
     track_camera,
 )
+from colonmatch.threads import one_blas_thread
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,6 +125,7 @@ def _named(given, other: str, folder: Path, absolute: bool) -> str:
     return str(other)
 
 
+@one_blas_thread()         # the same bytes on any number of cores (colonmatch.threads)
 def reconstruct(frames, intrinsics: Intrinsics | str | Path, out_dir: str | Path, *,
                 poses: np.ndarray | str | Path | None = None,
                 settings: ReconSettings = ReconSettings(), overwrite: bool = False,

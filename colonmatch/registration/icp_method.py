@@ -8,6 +8,7 @@ from colonmatch.registration.icp import IcpKind, icp
 from colonmatch.registration.parallel import parallel_map
 from colonmatch.registration.problem import Problem
 from colonmatch.registration.result import RegistrationResult
+from colonmatch.threads import open3d_one_thread
 
 
 class ICPMethod:
@@ -25,7 +26,10 @@ class ICPMethod:
             return icp(problem.target(i), problem.target_normals(i), problem.source,
                        problem.starts[i], max_distance_mm=dist, settings=s,
                        seed=problem.seed_of(i))
-        res, time_s = parallel_map(one, range(problem.n), settings=st, desc=self.name)
+        # Open3D on one thread per call, patches on our workers: its ICP merges per-thread
+        # correspondences in scheduling order, which changed sigma from run to run.
+        with open3d_one_thread():
+            res, time_s = parallel_map(one, range(problem.n), settings=st, desc=self.name)
         out = []
         for i, ((T, its, conv, fit, b), t) in enumerate(zip(res, time_s, strict=True)):
             rms, _ = problem.closest_fitness(i, T)

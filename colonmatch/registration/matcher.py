@@ -24,9 +24,12 @@ class MatcherSettings:
     trim: float = 0.9               # fraction of closest pairs used in each ICP step
     icp_scale: bool = True          # refine the scale too (False: keep CPD's scale)
     icp_iterations: int = 15
+    rank_source: int = 150          # source points for ranking the starts as they stand
     score_source: int = 400         # source points for refining/scoring every patch
     icp_top: int = 40               # patches refined by ICP (best by the coarse alignment)
     icp_starts: int = 4             # coarse starts refined per patch (2 lost the true one)
+    icp_rank_after: int = 5         # ICP steps before a patch's starts are ranked again ...
+    icp_keep: int = 6               # ... and the best this many run the rest (0: all do)
     final_top: int = 10             # best patches refined again with every source point
     final_iterations: int = 10
     scale_invariant: bool = True    # cost in source units x s_ref (no reward for shrinking)
@@ -85,83 +88,101 @@ def local_starts(T: np.ndarray, center: np.ndarray, normal: np.ndarray, *, delta
     return out
 
 
-def local_search(surface: Surface, source: np.ndarray, T: np.ndarray, cost: float, cost_fn,
-                 normal: np.ndarray, *, settings: MatcherSettings, radius_mm: float) -> np.ndarray:
-    """ICP again from neighbours of the alignment T (4, 4) whose ``cost`` is known, keeping
-    whichever ends at a lower ``cost_fn(T)``; rounds repeat from the best until none improves.
+def local_search(surface: Surface, source: np.ndarray, T: np.ndarray, cost: np.ndarray,
+                 cost_fn, normals: np.ndarray, *, settings: MatcherSettings,
+                 radius_mm: float) -> np.ndarray:
+    """ICP again from neighbours of each alignment T (P, 4, 4) whose ``cost`` (P,) is known,
+    keeping whichever ends at a lower cost; rounds repeat from the best until none improves.
+    ``cost_fn(owner, Ts)`` gives the costs (N,) of alignments Ts (N, 4, 4) on the problems
+    ``owner`` (N,) (indices into T); ``normals`` (P, 3) are the patch normals. Every problem
+    is independent: the batch only shares the surface queries.
 
     Why: a one-sided view's centroid sits off its patch's centroid, so every shared start is
     some mm off, and ICP from there stops in a neighbouring minimum. On the four misses of the
     accuracy benchmark the true patch ended 2.4-5.6 mm and up to 13 % in scale off the
     truth, at a cost above the truth's; with this search all four rank first.
     """
+    T, cost = np.array(T, float), np.array(cost, float)
+    active = np.arange(len(T))
     for _ in range(settings.local_rounds):
-        improved = False
-        center = apply_T(T, source).mean(0)
-        for T0 in local_starts(T, center, normal, delta=settings.shift_frac * radius_mm,
-                               n_shifts=settings.shift_directions, scales=settings.shift_scales):
-            T1 = surface_icp(surface, source, T0, settings=settings,
-                             iterations=settings.icp_iterations)
-            c = cost_fn(T1)
-            if c < cost:
-                cost, T, improved = c, T1, True
-        if not improved:
+        if not len(active):
             break
+        centers = apply_T(T[active], source).mean(1)
+        starts = [local_starts(T[j], c, normals[j], delta=settings.shift_frac * radius_mm,
+                               n_shifts=settings.shift_directions, scales=settings.shift_scales)
+                  for j, c in zip(active, centers, strict=True)]
+        owner = np.repeat(active, [len(x) for x in starts])
+        if not len(owner):
+            break
+        T1 = surface_icp(surface, source, np.concatenate(starts), settings=settings,
+                         iterations=settings.icp_iterations)
+        c1 = cost_fn(owner, T1)
+        improved = []
+        for j in active:
+            k = np.flatnonzero(owner == j)
+            b = k[np.argmin(c1[k])]             # the first of equal costs, as one at a time
+            if c1[b] < cost[j]:
+                cost[j], T[j] = c1[b], T1[b]
+                improved.append(j)
+        active = np.array(improved, int)
     return T
 
 
 def surface_icp(surface: Surface, source: np.ndarray, T0: np.ndarray, *,
                 settings: MatcherSettings, iterations: int) -> np.ndarray:
-    """Trimmed ICP of ``source`` (M, 3) onto ``surface`` from T0 (4, 4); returns T (4, 4).
+    """Trimmed ICP of ``source`` (M, 3) onto ``surface`` from each T0 (B, 4, 4): (B, 4, 4).
 
+    The B fits are independent; each step queries the surface once for all of them.
     (Pulling the cloud over the patch's held points in each step as well, weighted as in
     :func:`surface_cost`, was tried: it changed no rank on the benchmark's misses.)
     """
-    T = T0.copy()
-    s0 = np.cbrt(np.linalg.det(T0[:3, :3]))
+    T = np.array(T0, float)
+    s0 = np.cbrt(np.linalg.det(T[:, :3, :3]))
+    k = max(int(settings.trim * len(source)), 3)
     for _ in range(iterations):
-        P = apply_T(T, source)
+        P = apply_T(T, source)                                  # (B, M, 3)
         Q, d = surface.closest(P)
-        k = max(int(settings.trim * len(d)), 3)
-        idx = np.argpartition(d, k - 1)[:k]
-        dT = umeyama(P[idx], Q[idx], with_scale=settings.icp_scale)
+        idx = np.argpartition(d, k - 1, axis=1)[:, :k, None]
+        dT = umeyama(np.take_along_axis(P, idx, 1), np.take_along_axis(Q, idx, 1),
+                     with_scale=settings.icp_scale)
         T = dT @ T
     if not settings.icp_scale:     # rigid steps only: keep the starting scale exactly
-        R = T[:3, :3] / np.cbrt(np.linalg.det(T[:3, :3]))
-        T[:3, :3] = s0 * R
+        R = T[:, :3, :3] / np.cbrt(np.linalg.det(T[:, :3, :3]))[:, None, None]
+        T[:, :3, :3] = s0[:, None, None] * R
     return T
 
 
 def surface_cost(surface: Surface, source: np.ndarray, T: np.ndarray, *,
                  settings: MatcherSettings, s_ref: float,
-                 patch: PatchView | None = None) -> tuple[float, float]:
-    """(cost in mm, fitness): RMS of capped distances; fitness = share of the cloud below cap.
+                 patches: list[PatchView] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(cost in mm, fitness), each (B,), of the alignments T (B, 4, 4): RMS of capped
+    distances; fitness = share of the cloud below cap.
 
     The cloud-to-surface distances say how well the view fits the colon *somewhere*; with
-    ``patch`` the cost also holds, with equal weight, the capped distances from the patch's
-    held points (:func:`held_points`) to the aligned cloud: how much of *this* patch the view
-    explains (CPD's sigma measures the same, the patch being its data). Without it, the
-    trimmed ICP of a neighbouring patch slides onto the polyp and ties with the polyp's own
-    patch (on the paper phantom: 0.6098 vs 0.6106 mm, a patch 8 mm away ranked first).
+    ``patches`` (B,) the cost also holds, with equal weight, the capped distances from each
+    patch's held points (:func:`held_points`) to the aligned cloud: how much of *this* patch
+    the view explains (CPD's sigma measures the same, the patch being its data). Without it,
+    the trimmed ICP of a neighbouring patch slides onto the polyp and ties with the polyp's
+    own patch (on the paper phantom: 0.6098 vs 0.6106 mm, a patch 8 mm away ranked first).
     Counting the hidden flank as unexplained ranked a 12.6 mm stalked polyp's own patch last
     of 370; an alignment whose camera sees less than half of the patch gets the term in full.
     """
     from scipy.spatial import cKDTree
 
-    P = apply_T(T, source)
+    P = apply_T(T, source)                                      # (B, M, 3)
     _, d = surface.closest(P)
-    scale = np.cbrt(np.linalg.det(T[:3, :3]))
-    unit = s_ref / scale if settings.scale_invariant else 1.0
-    d = d * unit
-    fitness = float(np.mean(d < settings.cap_mm))
-    sq = np.minimum(d, settings.cap_mm) ** 2
-    if patch is None or settings.coverage_weight == 0:
-        return float(np.sqrt(np.mean(sq))), fitness
-    held = held_points(patch, T, settings)
-    if held is None:
-        sq_back = settings.cap_mm**2
-    else:
-        d_back = cKDTree(P).query(held)[0] * unit
-        sq_back = float(np.mean(np.minimum(d_back, settings.cap_mm) ** 2))
+    scale = np.cbrt(np.linalg.det(T[:, :3, :3]))
+    unit = s_ref / scale if settings.scale_invariant else np.ones(len(T))
+    d = d * unit[:, None]
+    fitness = np.mean(d < settings.cap_mm, axis=1)
+    sq = np.mean(np.minimum(d, settings.cap_mm) ** 2, axis=1)
+    if patches is None or settings.coverage_weight == 0:
+        return np.sqrt(sq), fitness
+    sq_back = np.full(len(T), settings.cap_mm**2)
+    for b, pv in enumerate(patches):
+        held = held_points(pv, T[b], settings)
+        if held is not None:
+            d_back = cKDTree(P[b]).query(held)[0] * unit[b]
+            sq_back[b] = np.mean(np.minimum(d_back, settings.cap_mm) ** 2)
     w = settings.coverage_weight
-    return float(np.sqrt((1 - w) * np.mean(sq) + w * sq_back)), fitness
+    return np.sqrt((1 - w) * sq + w * sq_back), fitness

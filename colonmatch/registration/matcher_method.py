@@ -11,7 +11,7 @@ import numpy as np
 
 from colonmatch.registration.init import lateral_extent
 from colonmatch.registration.matcher import PatchView, local_search, surface_cost, surface_icp
-from colonmatch.registration.parallel import parallel_map
+from colonmatch.registration.parallel import batched_map
 from colonmatch.registration.problem import Problem
 from colonmatch.registration.result import RegistrationResult
 
@@ -34,7 +34,11 @@ class RankedStarts:
 
 
 class _Scorer:
-    """The matcher's cost and ICP on one problem, at one common scale ``s_ref``."""
+    """The matcher's cost and ICP on one problem, at one common scale ``s_ref``.
+
+    Every step takes a batch: alignments ``Ts`` (N, 4, 4) with the patch each belongs to
+    (``owner``, N,), so that one surface query serves many patches.
+    """
 
     def __init__(self, problem: Problem):
         p, ms = problem, problem.settings.matcher
@@ -45,17 +49,20 @@ class _Scorer:
         rng = np.random.default_rng(p.settings.seed)
         self.small = p.source[rng.choice(len(p.source), min(ms.score_source, len(p.source)),
                                          replace=False)]
+        # The starts as they stand are ranked on fewer points (the first of ``small``, a
+        # random subset too): ranking needs the order of rough fits, not their cost.
+        self.tiny = self.small[: ms.rank_source]
         # Every cost of patch i reads its view: built once.
         self.views = [PatchView(p.target(i), p.target_normals(i),
                                 p.source_dir if p.faces_camera else None) for i in range(p.n)]
 
-    def cost(self, i: int, T: np.ndarray, source: np.ndarray) -> Alignment:
-        c, fit = surface_cost(self.problem.surface, source, T, settings=self.ms,
-                              s_ref=self.s_ref, patch=self.views[i])
-        return Alignment(c, fit, T)
+    def costs(self, owner: np.ndarray, Ts: np.ndarray, source: np.ndarray) -> list[Alignment]:
+        c, fit = surface_cost(self.problem.surface, source, Ts, settings=self.ms,
+                              s_ref=self.s_ref, patches=[self.views[i] for i in owner])
+        return [Alignment(float(ci), float(fi), T) for ci, fi, T in zip(c, fit, Ts, strict=True)]
 
-    def icp(self, T0: np.ndarray, source: np.ndarray, iterations: int) -> np.ndarray:
-        return surface_icp(self.problem.surface, source, T0, settings=self.ms,
+    def icp(self, Ts: np.ndarray, source: np.ndarray, iterations: int) -> np.ndarray:
+        return surface_icp(self.problem.surface, source, Ts, settings=self.ms,
                            iterations=iterations)
 
     def starts(self, i: int) -> np.ndarray:
@@ -65,35 +72,61 @@ class _Scorer:
         T_cpd = self.problem.coarse.results[i].T
         return np.concatenate([T_cpd, self.problem.starts[i]]) if self.ms.raw_starts else T_cpd
 
-    def rank_starts(self, i: int) -> RankedStarts:
-        """The starts as they stand, no ICP yet."""
-        Ts = self.starts(i)
-        costs = [self.cost(i, T0, self.small) for T0 in Ts]
-        c = np.array([a.cost for a in costs])
-        n_cpd = len(self.problem.coarse.results[i].T)
-        # The best of each kind: a raw start's unrefined cost is no fair rival to CPD's.
-        order = np.concatenate([np.argsort(c[:n_cpd])[: self.ms.icp_starts],
-                                n_cpd + np.argsort(c[n_cpd:])[: self.ms.raw_top]])
-        return RankedStarts(costs[int(order[np.argmin(c[order])])], order)
+    def rank_starts(self, patches: list[int]) -> list[RankedStarts]:
+        """Each patch's starts as they stand, no ICP yet: ranked on ``tiny``, the best one
+        scored on ``small`` like every refined alignment."""
+        Ts = [self.starts(i) for i in patches]
+        costs = self.costs(np.repeat(patches, [len(t) for t in Ts]), np.concatenate(Ts),
+                           self.tiny)
+        orders, a = [], 0
+        for i, T in zip(patches, Ts, strict=True):
+            c, a = np.array([x.cost for x in costs[a:a + len(T)]]), a + len(T)
+            n_cpd = len(self.problem.coarse.results[i].T)
+            # The best of each kind: a raw start's unrefined cost is no fair rival to CPD's.
+            order = np.concatenate([np.argsort(c[:n_cpd])[: self.ms.icp_starts],
+                                    n_cpd + np.argsort(c[n_cpd:])[: self.ms.raw_top]])
+            orders.append((order, int(order[np.argmin(c[order])])))
+        best = self.costs(np.array(patches), np.array([T[b] for T, (_, b) in
+                                                       zip(Ts, orders, strict=True)]), self.small)
+        return [RankedStarts(a, o) for a, (o, _) in zip(best, orders, strict=True)]
 
-    def refine(self, i: int, ranked: RankedStarts) -> Alignment:
-        """Trimmed ICP of the subsampled cloud from each ranked start; the lowest cost."""
-        Ts = self.starts(i)
-        best = None
-        for k in ranked.order:
-            a = self.cost(i, self.icp(Ts[k], self.small, self.ms.icp_iterations), self.small)
-            if best is None or a.cost < best.cost:
-                best = a
-        return best
+    def refine(self, jobs: list[tuple[int, RankedStarts]]) -> list[Alignment]:
+        """Trimmed ICP of the subsampled cloud from each patch's ranked starts; the lowest
+        cost of each patch. After ``icp_rank_after`` steps only the best ``icp_keep`` of a
+        patch's 12 starts go on (30 % fewer queries): on the paper phantom every patch's
+        lowest cost stayed the same to 1e-9. Keeping 4 lost the winning start of a large
+        polyp's patch in ``test_scoring_score`` (sigma 0.90 -> 1.19 mm)."""
+        ms = self.ms
+        Ts = [self.starts(i)[r.order] for i, r in jobs]
+        owner = np.repeat([i for i, _ in jobs], [len(t) for t in Ts])
+        n_first = ms.icp_rank_after if 0 < ms.icp_keep and 0 < ms.icp_rank_after < \
+            ms.icp_iterations else ms.icp_iterations
+        T = self.icp(np.concatenate(Ts), self.small, n_first)
+        if n_first < ms.icp_iterations:
+            c = np.array([x.cost for x in self.costs(owner, T, self.small)])
+            kept = np.concatenate([k[np.argsort(c[k], kind="stable")[: ms.icp_keep]]
+                                   for k in (np.flatnonzero(owner == i) for i, _ in jobs)])
+            owner = owner[kept]
+            T = self.icp(T[kept], self.small, ms.icp_iterations - n_first)
+        costs = self.costs(owner, T, self.small)
+        out = []
+        for i, _ in jobs:
+            mine = [costs[k] for k in np.flatnonzero(owner == i)]
+            out.append(mine[int(np.argmin([x.cost for x in mine]))])   # the first of ties
+        return out
 
-    def final(self, i: int, a: Alignment) -> Alignment:
-        """The local search from ``a`` (:func:`matcher.local_search`), then ICP with every
-        source point; scored with every source point."""
+    def final(self, jobs: list[tuple[int, Alignment]]) -> list[Alignment]:
+        """The local search from each alignment (:func:`matcher.local_search`), then ICP with
+        every source point; scored with every source point."""
         p = self.problem
-        T = local_search(p.surface, self.small, a.T, a.cost,
-                         lambda T1: self.cost(i, T1, self.small).cost, p.patches.normals[i],
-                         settings=self.ms, radius_mm=float(p.patches.radius_mm))
-        return self.cost(i, self.icp(T, p.source, self.ms.final_iterations), p.source)
+        idx = np.array([i for i, _ in jobs], int)
+        T = local_search(p.surface, self.small, np.array([a.T for _, a in jobs]),
+                         np.array([a.cost for _, a in jobs]),
+                         lambda owner, Ts: np.array([x.cost for x in
+                                                     self.costs(idx[owner], Ts, self.small)]),
+                         p.patches.normals[idx], settings=self.ms,
+                         radius_mm=float(p.patches.radius_mm))
+        return self.costs(idx, self.icp(T, p.source, self.ms.final_iterations), p.source)
 
 
 class MatcherMethod:
@@ -107,19 +140,21 @@ class MatcherMethod:
         sc = _Scorer(problem)
         polyps = set(problem.polyp_patches.tolist())
         # Every patch's starts, scored as they stand.
-        ranked, t_rank = parallel_map(sc.rank_starts, range(problem.n), settings=st,
-                                      desc="matcher pre")
+        ranked, t_rank = batched_map(sc.rank_starts, range(problem.n), settings=st,
+                                     desc="matcher pre", batch=8)
         # ICP for the best few by that score (and the polyp patches); the rest are far behind.
         pre_cost = np.array([r.best.cost for r in ranked])
-        cand = set(np.argsort(pre_cost)[: ms.icp_top].tolist()) | polyps
-        res, t_res = parallel_map(
-            lambda i: sc.refine(i, ranked[i]) if i in cand else ranked[i].best,
-            range(problem.n), settings=st, desc="matcher")
+        cand = sorted(set(np.argsort(pre_cost)[: ms.icp_top].tolist()) | polyps)
+        refined, t_ref = batched_map(sc.refine, [(i, ranked[i]) for i in cand], settings=st,
+                                     desc="matcher", batch=4)
+        res, t_res = [r.best for r in ranked], np.zeros(problem.n)
+        for i, a, t in zip(cand, refined, t_ref, strict=True):
+            res[i], t_res[i] = a, t
         # The local search and full-resolution ICP for the best few after ICP.
         cost = np.array([a.cost for a in res])
         top = sorted(set(np.argsort(cost)[: ms.final_top].tolist()) | polyps)
-        fin, t_fin = parallel_map(lambda i: sc.final(i, res[i]), top, settings=st,
-                                  desc="matcher final")
+        fin, t_fin = batched_map(sc.final, [(i, res[i]) for i in top], settings=st,
+                                 desc="matcher final", batch=max(len(top), 1))
         fin = {i: (a, t) for i, a, t in zip(top, fin, t_fin, strict=True)}
         out = []
         for i in range(problem.n):

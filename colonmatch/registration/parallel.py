@@ -1,4 +1,5 @@
-"""Patches on worker threads: numpy and Open3D release the GIL in their kernels."""
+"""Patches on worker threads (numpy releases the GIL in its kernels), or in batches on this
+thread (Open3D's closest-point query holds the GIL but spreads one call over the cores)."""
 
 from __future__ import annotations
 
@@ -27,9 +28,10 @@ def parallel_map(fn: Callable, items: Sequence, *, settings: ScoreSettings,
         return value, time.perf_counter() - t
 
     bar = tqdm(total=len(items), desc=desc, disable=not settings.progress, leave=False)
-    # One BLAS thread per worker: OpenBLAS's own threads on top of ours oversubscribe the
-    # cores (a 4-wide GEMM ran 10x slower with them).
-    limit = threadpool_limits(1, "blas") if settings.workers > 1 else None
+    # One BLAS thread, with one worker too: OpenBLAS's own threads on top of ours
+    # oversubscribe the cores (a 4-wide GEMM ran 10x slower with them), and its threaded
+    # kernels sum in another order (colonmatch.threads).
+    limit = threadpool_limits(1, "blas")
     try:
         if settings.workers <= 1:
             out = []
@@ -40,9 +42,37 @@ def parallel_map(fn: Callable, items: Sequence, *, settings: ScoreSettings,
             out = _on_threads(timed, items, settings.workers, bar)
     finally:
         bar.close()
-        if limit is not None:
-            limit.restore_original_limits()
+        limit.restore_original_limits()
     return [v for v, _ in out], np.array([t for _, t in out], float)
+
+
+def batched_map(fn: Callable, items: Sequence, *, settings: ScoreSettings, desc: str,
+                batch: int) -> tuple[list, np.ndarray]:
+    """``fn(chunk)`` over ``items`` in chunks of ``batch``, on this thread, under a progress
+    bar; ``fn`` returns one value per item of its chunk. A signal lands between chunks.
+
+    Returns:
+        The values in the order of ``items``, and each one's share of its chunk's wall time
+        in seconds (len,).
+    """
+    from tqdm import tqdm
+
+    from colonmatch.threads import one_blas_thread
+
+    items = list(items)
+    values, times = [], []
+    with tqdm(total=len(items), desc=desc, disable=not settings.progress, leave=False) as bar, \
+            one_blas_thread():
+        for a in range(0, len(items), batch):
+            chunk = items[a:a + batch]
+            t = time.perf_counter()
+            out = list(fn(chunk))
+            if len(out) != len(chunk):
+                raise ValueError(f"{desc}: {len(out)} values for {len(chunk)} items")
+            values += out
+            times += [(time.perf_counter() - t) / len(chunk)] * len(chunk)
+            bar.update(len(chunk))
+    return values, np.array(times, float)
 
 
 def _on_threads(timed: Callable, items: Sequence, workers: int, bar) -> list:

@@ -29,15 +29,26 @@ class Surface:
         else:
             raise ValueError("Surface needs a mesh or points")
 
-    def closest(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Closest surface points (M, 3) and distances (M,) for query points P (M, 3)."""
+    def closest(self, P: np.ndarray, *, chunk: int = 65536) -> tuple[np.ndarray, np.ndarray]:
+        """Closest surface points (..., 3) and distances (...) for query points P (..., 3).
+
+        One query per ``chunk`` points: Open3D holds the GIL but spreads a query over the
+        cores, so one large call beats many small ones on threads (2.3 against 6 us per
+        point at 400 points a call, on a 243k-triangle colon); the chunks keep a signal's
+        wait short.
+        """
+        P = np.asarray(P, float)
+        flat = P.reshape(-1, 3)
         if self._scene is not None:
             import open3d as o3d
 
-            ans = self._scene.compute_closest_points(
-                o3d.core.Tensor(np.asarray(P, np.float32)))
-            Q = ans["points"].numpy().astype(float)
+            Q = np.empty_like(flat)
+            for a in range(0, len(flat), chunk):
+                ans = self._scene.compute_closest_points(
+                    o3d.core.Tensor(flat[a:a + chunk].astype(np.float32)))
+                Q[a:a + chunk] = ans["points"].numpy()
         else:
-            _, idx = self._tree.query(P)
+            _, idx = self._tree.query(flat)
             Q = self._points[idx]
-        return Q, np.linalg.norm(Q - P, axis=1)
+        Q = Q.reshape(P.shape)
+        return Q, np.linalg.norm(Q - P, axis=-1)

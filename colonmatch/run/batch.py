@@ -148,7 +148,7 @@ def rows_of(result_dir: Path, case: str, poses: str, *,
     return out
 
 
-def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequence[str] = ("gt",),
+def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequence[str] = ("track",),
               methods: Sequence[str] = RUN_METHODS, scheduler: str | None = None, workers: int = 1,
               progress: bool = True, rescore: Sequence[str] = (), record_paths: bool = False,
               settings: RunSettings = RunSettings()) -> BatchResult:

@@ -11,13 +11,15 @@ from pathlib import Path
 from colonmatch.run.pipeline import RunResult, RunSettings, run_case
 
 
-def run_demo(out: str | Path = "demo_out", *, seed: int = 0, poses: str = "gt",
+def run_demo(out: str | Path = "demo_out", *, seed: int = 0, poses: str = "track",
              phantom: dict | None = None, overwrite: bool = False, record_paths: bool = False,
-             echo=print) -> RunResult:
+             workers: int = 2, echo=print) -> RunResult:
     """Make the `paper` phantom in ``out/case`` and run the pipeline on it into ``out/result``.
 
     Args:
-        poses: ``gt`` (an ideal tracker: metric poses), ``track`` (from the video) or ``auto``.
+        poses: ``track`` (from the video, free scale: the paper's setting), ``gt`` (the
+            phantom's true poses, metric: an oracle) or ``auto``.
+        workers: threads for the plane sweep and the scoring; the results do not depend on it.
         phantom: overrides of the phantom's settings (e.g. ``width``, ``height``,
             ``n_frames``); default the paper's 1920×540, 48 frames.
         overwrite: replace ``out/case`` and ``out/result``; anything else in ``out`` is kept.
@@ -34,5 +36,5 @@ def run_demo(out: str | Path = "demo_out", *, seed: int = 0, poses: str = "gt",
     ph = make_phantom(out / "case", seed=seed, preset="paper", overwrite=overwrite,
                       **(phantom or {}))
     echo(f"      {ph.size_bytes / 1e6:.0f} MB, {ph.time_s:.1f} s")
-    return run_case(out / "case", out / "result", settings=RunSettings(poses=poses),
+    return run_case(out / "case", out / "result", settings=RunSettings(poses=poses).with_workers(workers),
                     overwrite=overwrite, record_paths=record_paths, echo=echo)

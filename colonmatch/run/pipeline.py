@@ -40,6 +40,18 @@ class RunSettings:
     # monocular video have a free scale, so it is estimated. "auto" decides by the poses.
     metric_scale: str = "auto"          # auto | yes | no
 
+    def with_workers(self, workers: int) -> RunSettings:
+        """These settings on ``workers`` threads (plane sweep and scoring): the results are
+        the same bytes whatever the number."""
+        from colonmatch.errors import InputError
+        from colonmatch.registration.settings import _whole
+
+        if not _whole(workers) or workers < 1:
+            raise InputError("--workers", f"must be a whole number >= 1 (threads), got {workers!r}")
+        r = dataclasses.replace
+        return r(self, recon=r(self.recon, sweep=r(self.recon.sweep, threads=workers)),
+                 score=r(self.score, workers=workers))
+
 
 def is_metric(settings: RunSettings, *, poses_given: bool) -> bool:
     """The run's scale rule: given poses are metric unless the settings say otherwise."""
