@@ -21,7 +21,10 @@ from colonmatch.recon.planesweep import SweepSettings, plane_sweep, sweep_operan
 from data_tools.synthetic.scenes import plane_scene, sideways_poses
 
 
-def bench_stereobm(repeat: int) -> float:
+def stereobm_reference():
+    """A function that times StereoBM on the Motorcycle pair: evaluations/s of ``repeat``
+    computes. It is called between the sweep's runs, so that both see the same load of a
+    shared machine (the ratio is what counts)."""
     from skimage import data
 
     left, right, _ = data.stereo_motorcycle()
@@ -29,11 +32,17 @@ def bench_stereobm(repeat: int) -> float:
     gr = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY)
     bm = cv2.StereoBM.create(numDisparities=128, blockSize=15)
     bm.compute(gl, gr)
-    t = time.perf_counter()
-    for _ in range(repeat):
-        bm.compute(gl, gr)
-    dt = (time.perf_counter() - t) / repeat
-    return gl.size * 128 / dt
+
+    def rate(repeat: int) -> float:
+        t = time.perf_counter()
+        for _ in range(repeat):
+            bm.compute(gl, gr)
+        return gl.size * 128 * repeat / (time.perf_counter() - t)
+    return rate
+
+
+def bench_stereobm(repeat: int) -> float:
+    return stereobm_reference()(repeat)
 
 
 def main() -> None:
@@ -56,7 +65,8 @@ def main() -> None:
     print(f"cv2 threads: {cv2.getNumThreads()}; {w}×{h}, {args.views} views, "
           f"{args.planes} planes = {n_eval:.3g} evaluations per depth map")
     costs = ("variance", "zncc") if args.cost == "both" else (args.cost,)
-    rates = []
+    stereobm = stereobm_reference()
+    rates, bm_rates = [], []
     for cost in costs:
         settings = SweepSettings(n_views=args.views, n_planes=args.planes, cost=cost)
         kwargs = dict(settings=settings, depth_range=(15.0, 80.0))
@@ -72,11 +82,14 @@ def main() -> None:
                     plane_sweep, images[ref], [ops[i] for i in others], K, T_view_ref,
                     ref_operands=ops[ref], **kwargs)}
         times = {name: [] for name in runs}
-        for _ in range(args.repeat):           # interleaved: both see the same machine load
+        ratios = []
+        for _ in range(args.repeat):           # interleaved: all see the same machine load
             for name, run in runs.items():
                 t = time.perf_counter()
                 out = run()
                 times[name].append(time.perf_counter() - t)
+            bm_rates.append(stereobm(5))
+            ratios.append(n_eval / times["operands made once per frame"][-1] / bm_rates[-1])
         err = np.abs(dm.depth - truth)
         ok = np.isfinite(err)
         same = np.array_equal(dm.depth, out.depth, equal_nan=True)
@@ -87,12 +100,13 @@ def main() -> None:
             print(f"  {name:30s} median {med * 1e3:5.0f} ms/depth map = {1 / med:5.2f} fps, "
                   f"{n_eval / med:.3g} evaluations/s; best of {len(dts)} {best * 1e3:5.0f} ms = "
                   f"{n_eval / best:.3g}/s")
-        rates.append((cost, n_eval / float(np.median(times["operands made once per frame"]))))
-    rate_bm = bench_stereobm(max(5, args.repeat * 5))
-    print(f"OpenCV StereoBM (Motorcycle 741×500, 128 disparities): {rate_bm:.3g} evaluations/s")
-    for cost, rate in rates:
-        print(f"  plane sweep [{cost}] as reconstruct runs it, median: {rate / rate_bm:.2f}x StereoBM, "
-              f"{rate / 1e9:.2f}x the 1e9/s target")
+        rates.append((cost, n_eval / float(np.median(times["operands made once per frame"])),
+                      float(np.median(ratios))))
+    print(f"OpenCV StereoBM (Motorcycle 741×500, 128 disparities), between the sweep's runs: "
+          f"median {np.median(bm_rates):.3g} evaluations/s")
+    for cost, rate, ratio in rates:
+        print(f"  plane sweep [{cost}] as reconstruct runs it, median: {ratio:.2f}x StereoBM "
+              f"(run by run), {rate / 1e9:.2f}x the 1e9/s target")
 
 
 if __name__ == "__main__":

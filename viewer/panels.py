@@ -72,7 +72,9 @@ def polyp_table_markdown(d: ResultData, m: MethodScores) -> str:
         note = "unknown (no truth target)"
     else:
         note = "truth.json's target" if d.target_polyp_id is not None else "lowest-σ polyp (no truth.json)"
-    lines = [f"`{m.name}`; correct match = {note}", "",
+    v = d.summary[m.name].verdict if m.name in d.summary else None
+    answer = f"**Answer: {v.text}**" if v is not None else "**Answer:** –"
+    lines = [answer, "", f"`{m.name}`; correct match = {note}", "",
              "| polyp | Ø mm | σ (mm) | σ / σ correct | rank |", "|---|---|---|---|---|"]
     for i in polyp:
         pid = int(d.polyp_ids[i])

@@ -16,13 +16,15 @@ RECORD_PATHS_HELP = ("Name the inputs by absolute paths in the results (run.json
 
 def _print_ranking(result) -> None:
     typer.echo("")
-    typer.echo(f"{'method':<10} {'best patch':>10} {'label':<7} {'correct rank':>12} "
-               f"{'σ correct (mm)':>14} {'wrong/correct polyp':>19}")
+    typer.echo(f"{'method':<10} {'answer':<40} {'best patch':>10} {'label':<7} "
+               f"{'correct rank':>12} {'σ correct (mm)':>14} {'wrong/correct polyp':>19}")
     for f in result.figures:
+        v = result.summary[f.method].verdict
         ratio = "–" if f.ratio_other_polyp is None else f"{f.ratio_other_polyp:.2f}"
         sc = "–" if f.sigma_correct_mm is None else f"{f.sigma_correct_mm:.3f}"
-        typer.echo(f"{f.method:<10} {f.best_patch:>10} {f.best_label:<7} "
-                   f"{str(f.correct_rank):>12} {sc:>14} {ratio:>19}")
+        rank = "–" if f.correct_rank is None else str(f.correct_rank)
+        typer.echo(f"{f.method:<10} {v.text:<40} {f.best_patch:>10} {f.best_label:<7} "
+                   f"{rank:>12} {sc:>14} {ratio:>19}")
     typer.echo(f"\nreport: {result.report_md}")
     typer.echo(f"viewer: colonmatch view {result.out_dir}")
 

@@ -31,7 +31,8 @@ from colonmatch.run.pipeline import POSE_MODES, RUN_METHODS, RunSettings
 
 TABLE_FIELDS = ("case", "poses", "method", "best_patch", "best_label", "correct_polyp", "correct_patch",
                 "correct_rank", "top1", "top5", "top1_reported", "sigma_correct_mm",
-                "ratio_nearest_wrong_polyp", "time_s", "status")
+                "ratio_nearest_wrong_polyp", "answer_polyp", "log_ratio", "confidence", "time_s",
+                "status")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,6 +144,8 @@ def rows_of(result_dir: Path, case: str, poses: str, *,
             "top1_reported": (int(which is not None and which.polyp_id == truth_polyp)
                               if truth_polyp is not None else ""),
             "sigma_correct_mm": f.sigma_correct_mm, "ratio_nearest_wrong_polyp": f.ratio_other_polyp,
+            "answer_polyp": "" if s.verdict.polyp_id is None else s.verdict.polyp_id,
+            "log_ratio": s.verdict.log_ratio, "confidence": s.verdict.confidence,
             "time_s": round(s.time_s, 2), "status": "ok",
         })
     return out

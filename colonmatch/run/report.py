@@ -88,12 +88,18 @@ def write_report(out: Path, *, table, figures, cloud_world: np.ndarray, T_world_
         return f"{diam[pid]:g} mm polyp (id {pid})" if pid in diam else f"polyp {pid}"
 
     lines = ["# colonmatch report", "", f"Case: `{case_name}`", ""]
+    summary = table.summary()
     lines += ["## Which CTC structure is the OC view?", "",
-              "| method | best patch | label | correct polyp's rank | σ at correct (mm) | "
-              "σ at nearest wrong polyp / σ at correct | time (s) |", "|---|---|---|---|---|---|---|"]
+              "| method | answer | best patch | label | correct polyp's rank | σ at correct (mm) | "
+              "σ at nearest wrong polyp / σ at correct | time (s) |",
+              "|---|---|---|---|---|---|---|---|"]
     for m, f in zip(table.methods, figures, strict=True):
-        lines.append(f"| {m.name} | {f.best_patch} | {f.best_label} | {f.correct_rank} | "
-                     f"{_fmt(f.sigma_correct_mm)} | {_fmt(f.ratio_other_polyp, 2)} | {m.time_s:.1f} |")
+        lines.append(f"| {m.name} | {summary[m.name].verdict.text} | {f.best_patch} | "
+                     f"{f.best_label} | {_fmt(f.correct_rank, 0)} | {_fmt(f.sigma_correct_mm)} | "
+                     f"{_fmt(f.ratio_other_polyp, 2)} | {m.time_s:.1f} |")
+    lines += ["", "The answer is the reported polyp whose patch fits best of all patches, or "
+              "\"no reported polyp in view\" when a fold or wall patch fits better than every "
+              "polyp; its confidence is calibrated on the benchmark suite (docs/formats.md)."]
     lines += ["", "## Table 1 of the paper: σ at each CTC polyp for the OC reconstruction", ""]
     pids = sorted(polyp_patches)
     lines += ["| method | " + " | ".join(f"σ {name(p)}" for p in pids) + " | "

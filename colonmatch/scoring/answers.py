@@ -16,6 +16,12 @@ from colonmatch.scoring.store import MethodScores, ScoreTable
 
 TEMPERATURE = 0.1        # of the softmax over log σ that gives an answer's probability
 
+# The verdict's confidence: P(right) = 1 / (1 + exp(-(a ln(σ_rival / σ_best) + b))), a
+# logistic fit per method on the benchmark suite's tracked runs (polyp views and fold
+# views; `benchmarks/bench_calibration.py`, which also prints the reliability table).
+# Methods not listed get no confidence.
+CALIBRATION: dict[str, tuple[float, float]] = {}
+
 
 @dataclasses.dataclass(frozen=True)
 class Answer:
@@ -41,6 +47,45 @@ class Candidate:
 
 
 @dataclasses.dataclass(frozen=True)
+class Verdict:
+    """The one answer to "which reported polyp is the scope looking at?": the reported polyp
+    whose patch has the lowest σ of all patches, or none when a fold or wall patch fits
+    better than every polyp ("no reported polyp in view": an abstention, not a guess).
+
+    ``log_ratio`` = ln(σ_rival / σ_best), the rival being the best patch that would give
+    another answer (for polyp k: the best patch not of polyp k; for none: the best polyp
+    patch). ``confidence`` is its calibrated probability of being right (:data:`CALIBRATION`;
+    None for a method not calibrated, 1.0 when no polyp was reported at all).
+    """
+
+    polyp_id: int | None
+    patch_id: int
+    rival_patch_id: int | None
+    log_ratio: float | None
+    confidence: float | None
+
+    @property
+    def text(self) -> str:
+        what = "no reported polyp in view" if self.polyp_id is None else f"polyp {self.polyp_id}"
+        return what if self.confidence is None else f"{what} (confidence {self.confidence:.2f})"
+
+
+def verdict(method: str, sigma: np.ndarray, polyp_ids: np.ndarray) -> Verdict:
+    """The :class:`Verdict` of one method's σ over every patch (P,), polyp ids (P,; -1: none)."""
+    sigma, polyp_ids = np.asarray(sigma, float), np.asarray(polyp_ids)
+    best = int(np.argmin(sigma))
+    pid = int(polyp_ids[best])
+    rivals = np.flatnonzero(polyp_ids != pid) if pid >= 0 else np.flatnonzero(polyp_ids >= 0)
+    if not len(rivals):
+        return Verdict(pid if pid >= 0 else None, best, None, None, 1.0)
+    rival = int(rivals[np.argmin(sigma[rivals])])
+    x = float(np.log(sigma[rival] / sigma[best]))
+    ab = CALIBRATION.get(method)
+    p = None if ab is None else float(1.0 / (1.0 + np.exp(-(ab[0] * x + ab[1]))))
+    return Verdict(pid if pid >= 0 else None, best, rival, x, p)
+
+
+@dataclasses.dataclass(frozen=True)
 class MethodSummary:
     """Per method: "where on the colon?" (all patches) and "which reported polyp?"."""
 
@@ -51,6 +96,7 @@ class MethodSummary:
     candidates: tuple[Candidate, ...]
     time_s: float
     probability_temperature: float = TEMPERATURE
+    verdict: Verdict | None = None  # None only in a summary.json written before verdicts
 
 
 def _answer(m: MethodScores, idx: np.ndarray, polyp_ids: np.ndarray) -> Answer:
@@ -78,16 +124,16 @@ def summarise(m: MethodScores, polyp_ids: np.ndarray) -> MethodSummary:
         which_polyp=_answer(m, polyp_idx, polyp_ids) if len(polyp_idx) else None,
         candidates=tuple(Candidate(int(i), int(polyp_ids[i]), float(m.sigma[i]), int(rank[i]),
                                    float(ratio[i])) for i in polyp_idx),
-        time_s=float(m.time_s))
+        time_s=float(m.time_s), verdict=verdict(m.name, m.sigma, polyp_ids))
 
 
 def describe(s: MethodSummary) -> str:
-    """One line: the best patch with its margin and probability, and the best polyp."""
+    """One line: the verdict, the best patch with its margin, and the best polyp."""
     b, w = s.best_patch, s.which_polyp
-    line = (f"best patch {b.patch_id} sigma {b.sigma_mm:.3f} mm "
-            f"(margin {b.margin or 0:.1%}, p {b.probability:.2f})")
+    line = f"{s.verdict.text}: " if s.verdict is not None else ""
+    line += f"best patch {b.patch_id} sigma {b.sigma_mm:.3f} mm (margin {b.margin or 0:.1%})"
     if w:
-        line += f"; polyp {w.polyp_id} (patch {w.patch_id}, rank {w.rank_among_all})"
+        line += f"; best polyp {w.polyp_id} (patch {w.patch_id}, rank {w.rank_among_all})"
     return line
 
 

@@ -184,14 +184,15 @@ def load_summary(folder: str | Path) -> dict:
 
 
 def _summary_from_json(s: dict):
-    from colonmatch.scoring.answers import Answer, Candidate, MethodSummary
+    from colonmatch.scoring.answers import Answer, Candidate, MethodSummary, Verdict
 
-    wp = s["which_polyp"]
+    wp, v = s["which_polyp"], s.get("verdict")
     return MethodSummary(
         method=s["method"], sigma_min_mm=float(s["sigma_min_mm"]),
         best_patch=Answer(**s["best_patch"]), which_polyp=Answer(**wp) if wp else None,
         candidates=tuple(Candidate(**c) for c in s["candidates"]), time_s=float(s["time_s"]),
-        probability_temperature=float(s["probability_temperature"]))
+        probability_temperature=float(s["probability_temperature"]),
+        verdict=Verdict(**v) if v else None)
 
 
 def _read_scores_csv(path: Path) -> list[dict]:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import copy
-from collections.abc import Sequence
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
 
 import cv2
 import numpy as np
@@ -30,12 +32,21 @@ class PlaneCost:
         self.ref_img = ref.as_ref
         self.zero = ZNCC_ZERO if cost == "zncc" else 0
         self.ref_sq = self.ref_img * self.ref_img
+        # ZNCC sums its uint8 views in uint16 (exact, as the float32 sums of integers are;
+        # numpy's uint16 += uint8 beats OpenCV's float32 accumulate and halves the traffic),
+        # turned to float32 once per plane.
+        self.sum16 = (cost == "zncc" and all(v.dtype == np.uint8 for v in self.prep)
+                      and 255 * len(self.prep) <= np.iinfo(np.uint16).max)
         # H(d) = K R K⁻¹ + K t e_zᵀ K⁻¹ / d for every view at once.
         K_inv = np.linalg.inv(K)
         Kt = T_view_ref[:, :3, 3] @ K.T                                  # (V, 3) K t
         self.A = np.einsum("ij,vjk,kl->vil", K, T_view_ref[:, :3, :3], K_inv)
         self.B = np.einsum("vi,l->vil", Kt, K_inv[2])
         self.geometry: PlaneGeometry | None = None
+        # Shared by the copies that sweep in other threads: the batches of planes are fixed
+        # (multiples of GEOMETRY_PLANES), so that a batch where two runs of planes meet is
+        # made once, not by both.
+        self._shared_geometry = _SharedBatches(self._make_geometry)
         self.derot = [derotate_view(img, A_v, b, 1.0 / self.depths, (w, h), self.zero)
                       for img, A_v, b in zip(self.prep, self.A, Kt, strict=True)]
         self._buffers()
@@ -46,6 +57,7 @@ class PlaneCost:
         self.warped = np.empty((h, w), self.prep[0].dtype if self.prep else np.float32)
         self.quad_mask = np.empty((h, w), np.uint8)
         self.S, self.Q, self.Nf = (np.empty((h, w), np.float32) for _ in range(3))
+        self.S16 = np.empty((h, w), np.uint16) if self.sum16 else None
 
     def copy(self) -> PlaneCost:
         """Shares the prepared views; has buffers of its own."""
@@ -54,18 +66,23 @@ class PlaneCost:
         other.geometry = None
         return other
 
+    def _make_geometry(self, batch: int) -> PlaneGeometry:
+        h, w = self.shape
+        first = batch * GEOMETRY_PLANES
+        return plane_geometry(self.A, self.B, self.depths[first:first + GEOMETRY_PLANES], first,
+                              w, h, count=self.cost == "zncc")
+
     def _geometry_of(self, p: int) -> tuple[PlaneGeometry, int]:
         g = self.geometry
         if g is None or not g.first <= p < g.first + len(g.Hs):
-            h, w = self.shape
-            planes = slice(p, p + GEOMETRY_PLANES)
-            g = self.geometry = plane_geometry(self.A, self.B, self.depths[planes], p, w, h,
-                                               count=self.cost == "zncc")
+            g = self.geometry = self._shared_geometry.get(p // GEOMETRY_PLANES)
         return g, p - g.first
 
     def __call__(self, p: int, c_out: np.ndarray, N: np.ndarray) -> None:
         S, Q, Nf = self.S, self.Q, self.Nf
-        if self.cost == "zncc":
+        if self.sum16:
+            self.S16.fill(0)
+        elif self.cost == "zncc":
             S.fill(0.0)
         else:
             # The reference is view 0 of eq. 1: it starts the sums.
@@ -79,7 +96,8 @@ class PlaneCost:
             # Σ_i Î_i = S / ZNCC_SCALE undoing the quantisation (S holds q − ZNCC_ZERO).
             cv2.subtract(Nf, 1.0, dst=Nf)
             cv2.multiply(S, self.ref_img, dst=S, scale=1.0 / ZNCC_SCALE)
-            cv2.divide(S, cv2.max(Nf, 1.0), dst=S)
+            cv2.max(Nf, 1.0, dst=Nf)
+            cv2.divide(S, Nf, dst=S)
             cv2.boxFilter(S, -1, win, dst=c_out, normalize=True, borderType=cv2.BORDER_REFLECT)
             cv2.subtract(1.0, c_out, dst=c_out)
         else:
@@ -124,8 +142,53 @@ class PlaneCost:
                     cv2.fillConvexPoly(quad_mask, quads16[v], 1, lineType=cv2.LINE_8, shift=4)
                 cv2.add(N, quad_mask, dst=N)
                 mask = quad_mask if masked else None
-            cv2.accumulate(warped, S, mask=mask)
+            if self.sum16:
+                np.add(self.S16, warped, out=self.S16)
+            else:
+                cv2.accumulate(warped, S, mask=mask)
             if masked:
                 cv2.accumulateSquare(warped, Q, mask=mask)
-        if not masked:    # every view read the quantised zero where it does not see
+        if self.sum16:    # every view read the quantised zero where it does not see
+            np.subtract(self.S16, np.float32(ZNCC_ZERO * len(self.prep)), out=S,
+                        dtype=np.float32)
+        elif not masked:
             cv2.subtract(S, float(ZNCC_ZERO * len(self.prep)), dst=S)
+
+
+class _SharedBatches:
+    """Geometry batches made on first use, each once, for the threads that share them; the
+    few most recent are kept (each thread holds on to the one it is working in)."""
+
+    def __init__(self, make: Callable[[int], PlaneGeometry], keep: int = 4):
+        self._make, self._keep = make, keep
+        self._lock = threading.Lock()
+        self._batches: OrderedDict[int, PlaneGeometry | threading.Event] = OrderedDict()
+
+    def get(self, batch: int) -> PlaneGeometry:
+        while True:
+            with self._lock:
+                entry = self._batches.get(batch)
+                if entry is None:
+                    ready = self._batches[batch] = threading.Event()
+                    break
+                self._batches.move_to_end(batch)
+            if isinstance(entry, threading.Event):
+                entry.wait()        # another thread is making it
+                continue
+            return entry
+        try:
+            g = self._make(batch)
+        except BaseException:
+            with self._lock:
+                del self._batches[batch]
+            ready.set()
+            raise
+        with self._lock:
+            self._batches[batch] = g
+            while len(self._batches) > self._keep:
+                oldest = next(iter(self._batches))
+                if isinstance(self._batches[oldest], threading.Event):
+                    break
+                del self._batches[oldest]
+        ready.set()
+        return g

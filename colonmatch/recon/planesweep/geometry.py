@@ -60,13 +60,27 @@ def footprint_spans(quads: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.n
     sgn = np.where(area >= 0, 1.0, -1.0)[:, None, None]
     y = np.arange(h, dtype=float)[None, None, :]
     # Inside: sgn · (e_x (y − p_y) − e_y (x − p_x)) >= 0, i.e. a·x + b >= 0 per edge and row.
-    a = np.broadcast_to(-sgn * e[..., 1:2], (len(p), 4, h))
-    b = sgn * (e[..., 0:1] * (y - p[..., 1:2]) + e[..., 1:2] * p[..., 0:1])
+    # a is constant along the rows; the (V, 4, H) arrays are updated in place (a fresh
+    # array per step cost more in page faults than in arithmetic).
+    a = -sgn * e[..., 1:2]                                               # (V, 4, 1)
+    b = y - p[..., 1:2]
+    b *= e[..., 0:1]
+    b += e[..., 1:2] * p[..., 0:1]
+    b *= sgn
+    horizontal = a == 0
+    empty = (np.any(horizontal[..., 0, None] & (b < 0), axis=1) if horizontal.any()
+             else np.zeros((len(p), h), bool))
+    x = np.negative(b, out=b)
     with np.errstate(divide="ignore", invalid="ignore"):
-        x = -b / a
-    lo = np.max(np.where(a > 0, np.ceil(x - 1e-9), -np.inf), axis=1)          # (V, H)
-    hi = np.min(np.where(a < 0, np.floor(x + 1e-9), np.inf), axis=1)
-    empty = np.any((a == 0) & (b < 0), axis=1)
+        x /= a
+    t = x - 1e-9
+    np.ceil(t, out=t)
+    np.copyto(t, -np.inf, where=~(a > 0))
+    lo = t.max(axis=1)                                                   # (V, H)
+    x += 1e-9
+    np.floor(x, out=x)
+    np.copyto(x, np.inf, where=~(a < 0))
+    hi = x.min(axis=1)
     lo = np.clip(lo, 0, w).astype(np.int64)
     hi = np.clip(hi, -1, w - 1).astype(np.int64)
     ok = ~empty & (lo <= hi)

@@ -40,6 +40,7 @@ class MinTracker:
         self.cr = np.zeros(shape, np.float32)
         self.n = np.zeros(shape, np.uint8)
         self._better, self._below2, self._second = (np.empty(shape, np.uint8) for _ in range(3))
+        self._idx = np.empty(shape, np.int16)     # the plane offered, to copy into k
 
     def offer(self, idx: int, left: np.ndarray, c: np.ndarray, right: np.ndarray,
               n: np.ndarray, is_min: np.ndarray) -> None:
@@ -54,7 +55,10 @@ class MinTracker:
         cv2.copyTo(self.m1, better, self.m2)
         cv2.copyTo(c, second, self.m2)
         cv2.copyTo(c, better, self.m1)
-        np.putmask(self.k, better, idx)
+        # k gets idx through a masked copy: numpy's putmask with a uint8 mask converts it
+        # to bool first and was several times slower.
+        self._idx.fill(idx)
+        cv2.copyTo(self._idx, better, self.k)
         cv2.copyTo(left, better, self.cl)
         cv2.copyTo(right, better, self.cr)
         cv2.copyTo(n, better, self.n)
