@@ -7,7 +7,7 @@ For every finished case of ``BATCH_DIR`` (`colonmatch batch`, or `bench_suite.py
 ``OUT/batch``; the case folders in ``--cases-in``, default ``BATCH_DIR/../cases_in``) and method: the verdict (:func:`colonmatch.scoring.answers.verdict`), whether it
 is right (the target polyp for a polyp view; "no reported polyp in view" for a fold view,
 whose truth.json has no target polyp) and x = ln(σ_rival / σ_best). Per method it fits
-P(right) = 1 / (1 + exp(-(a x + b))) by maximum likelihood, prints (a, b) for
+P(right) = 1 / (1 + exp(-(a x + b + c [abstention]))) by maximum likelihood, prints (a, b, c) for
 ``answers.CALIBRATION``, and the reliability table: per bin of the stated confidence, how
 often the answer was right, with each case's confidence from a fit that left that case out.
 """
@@ -46,20 +46,25 @@ def collect(batch_dir: Path, cases_in: Path, poses: str,
     return out
 
 
-def fit_logistic(x: np.ndarray, y: np.ndarray, l2: float = 1e-3) -> tuple[float, float]:
-    """(a, b) maximising the likelihood of y (0/1) under sigmoid(a x + b); a small ridge
-    keeps a separable set finite (Newton's method)."""
-    w = np.zeros(2)
-    X = np.stack([x, np.ones_like(x)], 1)
-    for _ in range(100):
+def fit_logistic(x: np.ndarray, none: np.ndarray, y: np.ndarray,
+                 l2: float = 1e-2) -> tuple[float, float, float]:
+    """(a, b, c) maximising the likelihood of y (0/1) under sigmoid(a x + b + c none); a
+    small ridge keeps a separable set finite (Newton's method)."""
+    w = np.zeros(3)
+    X = np.stack([x, np.ones_like(x), none.astype(float)], 1)
+    for _ in range(200):
         p = 1 / (1 + np.exp(-X @ w))
         g = X.T @ (p - y) + l2 * w
-        H = (X * (p * (1 - p))[:, None]).T @ X + l2 * np.eye(2)
+        H = (X * (p * (1 - p))[:, None]).T @ X + l2 * np.eye(3)
         step = np.linalg.solve(H, g)
         w -= step
         if np.abs(step).max() < 1e-10:
             break
-    return float(w[0]), float(w[1])
+    return float(w[0]), float(w[1]), float(w[2])
+
+
+def predict(w: tuple[float, float, float], x: np.ndarray, none: np.ndarray) -> np.ndarray:
+    return 1 / (1 + np.exp(-(w[0] * x + w[1] + w[2] * none)))
 
 
 def _share(y: np.ndarray) -> str:
@@ -79,10 +84,12 @@ def main() -> None:
         x = np.array([t[1] for t in r], float)
         y = np.array([t[2] for t in r], float)
         pos = np.array([t[3] for t in r])
+        none = np.array([t[4] is None for t in r])
         x = np.where(np.isfinite(x), x, np.nanmax(x[np.isfinite(x)], initial=1.0))
-        a, b = fit_logistic(x, y)
+        w = fit_logistic(x, none, y)
         print(f"\n{name} ({args.poses}): {len(r)} cases, {pos.sum()} polyp views, "
-              f"{(~pos).sum()} fold views; CALIBRATION[{name!r}] = ({a:.4g}, {b:.4g})")
+              f"{(~pos).sum()} fold views; CALIBRATION[{name!r}] = "
+              f"({w[0]:.4g}, {w[1]:.4g}, {w[2]:.4g})")
         print(f"  right: polyp views {_share(y[pos])} (the target polyp), fold views "
               f"{_share(y[~pos])} (no reported polyp in view)")
         abstained = [t for t in r if t[3] and t[4] is None]
@@ -93,8 +100,9 @@ def main() -> None:
         p_loo = np.empty(len(r))
         for k in range(len(r)):
             keep = np.arange(len(r)) != k
-            ak, bk = fit_logistic(x[keep], y[keep])
-            p_loo[k] = 1 / (1 + np.exp(-(ak * x[k] + bk)))
+            p_loo[k] = predict(fit_logistic(x[keep], none[keep], y[keep]), x[k], none[k])
+        print(f"  in-sample: mean confidence {predict(w, x, none).mean():.2f}, right {y.mean():.0%}; "
+              "the table's confidences leave each case out of the fit")
         print("  | stated confidence | cases | mean stated | right |")
         print("  |---|---|---|---|")
         for lo, hi in zip(BINS[:-1], BINS[1:], strict=True):

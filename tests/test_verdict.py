@@ -30,10 +30,13 @@ def test_no_reported_polyp_at_all_is_a_certain_abstention():
 
 
 def test_confidence_follows_the_calibration_and_grows_with_the_ratio(monkeypatch):
-    monkeypatch.setattr(answers, "CALIBRATION", {"matcher": (20.0, -1.0)})
+    monkeypatch.setattr(answers, "CALIBRATION", {"matcher": (20.0, -1.0, -3.0)})
     sig = np.array([0.9, 0.5, 0.8, 0.7, 1.0, 0.6])
     v1 = verdict("matcher", sig, POLYPS)
     v2 = verdict("matcher", np.where(np.arange(6) == 1, 0.3, sig), POLYPS)
     assert v1.confidence == pytest.approx(1 / (1 + np.exp(-(20 * np.log(1.2) - 1))))
     assert v2.confidence > v1.confidence
     assert verdict("icp-point", sig, POLYPS).confidence is None      # not calibrated
+    none = verdict("matcher", np.where(np.arange(6) == 0, 0.5 / 1.2, sig), POLYPS)
+    assert none.polyp_id is None and none.log_ratio == pytest.approx(np.log(1.2))
+    assert none.confidence == pytest.approx(1 / (1 + np.exp(-(20 * np.log(1.2) - 1 - 3))))

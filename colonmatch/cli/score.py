@@ -18,6 +18,9 @@ def score_command(
                                      help="matcher, cpd, pycpd, icp-point, icp-plane, gicp "
                                           "(repeat; default: matcher and cpd)."),
     metric: bool = typer.Option(False, "--metric", help="The cloud is in mm: keep scale 1."),
+    cameras: Path = typer.Option(None, "--cameras", help="TUM poses of the frames the cloud "
+                                 "came from, in its frame (reconstruct's poses.txt): the "
+                                 "matcher keeps the registered scope inside the colon."),
     seed: int = typer.Option(0, "--seed"),
     workers: int = typer.Option(2, "--workers"),
     overwrite: bool = typer.Option(False, "--overwrite"),
@@ -30,7 +33,7 @@ def score_command(
 
     s = resolve_score_settings(ScoreSettings(seed=seed, workers=workers), metric=metric)
     table = score_to_dir(cloud, ctc_dir, out, methods=tuple(method or DEFAULT_METHODS),
-                         overwrite=overwrite, settings=s)
+                         cameras=cameras, overwrite=overwrite, settings=s)
     for name, summ in table.summary().items():
         typer.echo(f"{name:10s} {describe(summ)}")
     typer.echo(f"wrote {out}")

@@ -35,6 +35,8 @@ class MatcherSettings:
     scale_invariant: bool = True    # cost in source units x s_ref (no reward for shrinking)
     coverage_weight: float = 0.5    # share of the cost from patch points the view leaves bare
     facing_cos: float = 0.2         # a patch point faces the camera: normal . view > this
+    outside_weight: float = 1.0     # cap^2 per share of the registered scope positions that
+                                    # fall outside the lumen (needs the cameras and a mesh)
     raw_starts: bool = True         # also refine from the shared starts, not only CPD's
     raw_top: int = 8                # ... the best this many of them (4 lost a stalked polyp)
     shift_frac: float = 0.25        # final local search: starts shifted this x patch radius ...
@@ -154,7 +156,8 @@ def surface_icp(surface: Surface, source: np.ndarray, T0: np.ndarray, *,
 
 def surface_cost(surface: Surface, source: np.ndarray, T: np.ndarray, *,
                  settings: MatcherSettings, s_ref: float,
-                 patches: list[PatchView] | None = None) -> tuple[np.ndarray, np.ndarray]:
+                 patches: list[PatchView] | None = None,
+                 cameras: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(cost in mm, fitness), each (B,), of the alignments T (B, 4, 4): RMS of capped
     distances; fitness = share of the cloud below cap.
 
@@ -166,6 +169,14 @@ def surface_cost(surface: Surface, source: np.ndarray, T: np.ndarray, *,
     own patch (on the paper phantom: 0.6098 vs 0.6106 mm, a patch 8 mm away ranked first).
     Counting the hidden flank as unexplained ranked a 12.6 mm stalked polyp's own patch last
     of 370; an alignment whose camera sees less than half of the patch gets the term in full.
+
+    ``cameras`` (C, 3): the scope's positions in the source frame (the tracked or given
+    poses of the frames the cloud came from). The scope was inside the colon, so an
+    alignment that puts a share f of them outside the lumen adds ``outside_weight`` cap^2 f
+    to the mean square. With a free scale (tracked poses) every one of the suite's five
+    tracked misses won by blowing the cloud up 1.13-2.7x onto a wall, fold or other polyp,
+    which put 16-78 % of the scope positions outside the colon; at every true polyp patch
+    all of them (or 31 of 32) were inside.
     """
     from scipy.spatial import cKDTree
 
@@ -176,8 +187,13 @@ def surface_cost(surface: Surface, source: np.ndarray, T: np.ndarray, *,
     d = d * unit[:, None]
     fitness = np.mean(d < settings.cap_mm, axis=1)
     sq = np.mean(np.minimum(d, settings.cap_mm) ** 2, axis=1)
+    out_sq = np.zeros(len(T))
+    if cameras is not None and len(cameras) and settings.outside_weight > 0:
+        inside = surface.inside(apply_T(T, cameras))
+        if inside is not None:
+            out_sq = settings.outside_weight * settings.cap_mm**2 * np.mean(~inside, axis=1)
     if patches is None or settings.coverage_weight == 0:
-        return np.sqrt(sq), fitness
+        return np.sqrt(sq + out_sq), fitness
     sq_back = np.full(len(T), settings.cap_mm**2)
     for b, pv in enumerate(patches):
         held = held_points(pv, T[b], settings)
@@ -185,4 +201,4 @@ def surface_cost(surface: Surface, source: np.ndarray, T: np.ndarray, *,
             d_back = cKDTree(P[b]).query(held)[0] * unit[b]
             sq_back[b] = np.mean(np.minimum(d_back, settings.cap_mm) ** 2)
     w = settings.coverage_weight
-    return np.sqrt((1 - w) * sq + w * sq_back), fitness
+    return np.sqrt((1 - w) * sq + w * sq_back + out_sq), fitness

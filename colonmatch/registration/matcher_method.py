@@ -58,7 +58,8 @@ class _Scorer:
 
     def costs(self, owner: np.ndarray, Ts: np.ndarray, source: np.ndarray) -> list[Alignment]:
         c, fit = surface_cost(self.problem.surface, source, Ts, settings=self.ms,
-                              s_ref=self.s_ref, patches=[self.views[i] for i in owner])
+                              s_ref=self.s_ref, patches=[self.views[i] for i in owner],
+                              cameras=self.problem.cameras)
         return [Alignment(float(ci), float(fi), T) for ci, fi, T in zip(c, fit, Ts, strict=True)]
 
     def icp(self, Ts: np.ndarray, source: np.ndarray, iterations: int) -> np.ndarray:

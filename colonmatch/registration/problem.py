@@ -41,6 +41,8 @@ class Problem:
         surface: closest points on the dense CTC surface (None: methods that need none).
         settings: every method's settings.
         faces_camera: ``source_dir`` comes from normals oriented to the camera (signed).
+        cameras: (C, 3) the scope's positions in the source frame (the poses of the frames
+            the cloud came from), or None: the matcher keeps them inside the lumen.
     """
 
     source: np.ndarray
@@ -49,6 +51,7 @@ class Problem:
     surface: Surface | None
     settings: ScoreSettings
     faces_camera: bool = False
+    cameras: np.ndarray | None = None
 
     @property
     def n(self) -> int:

@@ -52,3 +52,14 @@ class Surface:
             Q = self._points[idx]
         Q = Q.reshape(P.shape)
         return Q, np.linalg.norm(Q - P, axis=-1)
+
+    def inside(self, P: np.ndarray) -> np.ndarray | None:
+        """Whether each point P (..., 3) lies inside the closed colon mesh, the lumen (...);
+        None without a mesh (a point surface has no inside)."""
+        if self._scene is None:
+            return None
+        import open3d as o3d
+
+        flat = np.asarray(P, np.float32).reshape(-1, 3)
+        sd = self._scene.compute_signed_distance(o3d.core.Tensor(flat)).numpy()
+        return (sd < 0).reshape(np.shape(P)[:-1])

@@ -136,7 +136,7 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
              f"({'scale fixed: metric poses' if metric else 'scale estimated: tracked poses'})")
         t = time.perf_counter()
         table = score_to_dir(tmp / "crop" / "cloud.ply", tmp / "ctc", tmp / "score",
-                             methods=settings.methods,
+                             methods=settings.methods, cameras=tmp / "recon" / "poses.txt",
                              settings=resolve_score_settings(settings.score, metric=metric))
         timings["score"] = time.perf_counter() - t
         for m in table.methods:

@@ -65,7 +65,9 @@ def rescore_result(result_dir: str | Path, methods: Sequence[str], *,
                          f"{run.case}) is not found from here; pass the case folder, or run "
                          "the case with --record-paths")
     before = load_score_dir(res / "score")
+    cameras = res / "recon" / "poses.txt"
     new = score_files(res / "crop" / "cloud.ply", res / "ctc", methods=todo,
+                      cameras=cameras if cameras.is_file() else None,
                       settings=dataclasses.replace(
                           resolve_score_settings(settings.score, metric=run.metric),
                           progress=False))

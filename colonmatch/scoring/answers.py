@@ -16,11 +16,16 @@ from colonmatch.scoring.store import MethodScores, ScoreTable
 
 TEMPERATURE = 0.1        # of the softmax over log σ that gives an answer's probability
 
-# The verdict's confidence: P(right) = 1 / (1 + exp(-(a ln(σ_rival / σ_best) + b))), a
-# logistic fit per method on the benchmark suite's tracked runs (polyp views and fold
-# views; `benchmarks/bench_calibration.py`, which also prints the reliability table).
-# Methods not listed get no confidence.
-CALIBRATION: dict[str, tuple[float, float]] = {}
+# The verdict's confidence: P(right) = 1 / (1 + exp(-(a x + b + c [abstention]))), with
+# x = ln(σ_rival / σ_best): a logistic fit per method on the benchmark suite's tracked runs
+# (30 polyp views, 3 fold views; `benchmarks/bench_calibration.py`, which prints the fit and
+# the reliability table). An abstention has its own offset c: on the suite most of them
+# were polyp views whose reconstruction or fit failed, not folds. Methods not listed get no
+# confidence.
+CALIBRATION: dict[str, tuple[float, float, float]] = {
+    "matcher": (7.696, 1.705, -2.92),
+    "cpd": (11.02, 3.971, -7.602),
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,8 +85,9 @@ def verdict(method: str, sigma: np.ndarray, polyp_ids: np.ndarray) -> Verdict:
         return Verdict(pid if pid >= 0 else None, best, None, None, 1.0)
     rival = int(rivals[np.argmin(sigma[rivals])])
     x = float(np.log(sigma[rival] / sigma[best]))
-    ab = CALIBRATION.get(method)
-    p = None if ab is None else float(1.0 / (1.0 + np.exp(-(ab[0] * x + ab[1]))))
+    abc = CALIBRATION.get(method)
+    p = None if abc is None else float(
+        1.0 / (1.0 + np.exp(-(abc[0] * x + abc[1] + abc[2] * (pid < 0)))))
     return Verdict(pid if pid >= 0 else None, best, rival, x, p)
 
 

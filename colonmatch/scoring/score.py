@@ -73,7 +73,8 @@ def validate_patches(patches, *, source: str = "patches") -> None:
 
 
 def score(cloud, patches, *, methods: Sequence[str] = DEFAULT_METHODS, surface=None,
-          normals: np.ndarray | None = None, settings: ScoreSettings = ScoreSettings()) -> ScoreTable:
+          normals: np.ndarray | None = None, cameras: np.ndarray | None = None,
+          settings: ScoreSettings = ScoreSettings()) -> ScoreTable:
     """Register ``cloud`` to every patch with every method.
 
     Args:
@@ -81,6 +82,9 @@ def score(cloud, patches, *, methods: Sequence[str] = DEFAULT_METHODS, surface=N
         patches: a ``colonmatch.ctc.PatchSet`` (or an object with its fields).
         methods: names, see :data:`colonmatch.registration.methods.METHOD_NAMES`.
         surface: the dense CTC surface (Open3D TriangleMesh); default: all patch points.
+        cameras: (C, 3) the scope's positions in the cloud's frame (the poses of its frames),
+            or None. The matcher counts an alignment that puts them outside the lumen against
+            it (needs ``surface``); the paper's CPD and the ICP baselines ignore them.
         settings: every tuning knob (seed, workers, progress bar, per-method settings).
     Returns:
         A :class:`ScoreTable`; sigma in CTC mm, T_ct_oc per patch and method.
@@ -96,8 +100,12 @@ def score(cloud, patches, *, methods: Sequence[str] = DEFAULT_METHODS, surface=N
     validate_patches(patches)
     surf = Surface(surface) if surface is not None else Surface(
         None, np.asarray(patches.points_mm, float))
+    if cameras is not None:
+        cameras = np.asarray(cameras, float).reshape(-1, 3)
+        if not np.all(np.isfinite(cameras)):
+            raise InputError("cameras", "camera positions must be finite")
     problem = Problem(P, viewing_direction(P, nrm), patches, surf, settings,
-                      faces_camera=nrm is not None)
+                      faces_camera=nrm is not None, cameras=cameras)
     out = []
     for impl in impls:
         t = time.perf_counter()
@@ -117,9 +125,10 @@ def score(cloud, patches, *, methods: Sequence[str] = DEFAULT_METHODS, surface=N
 
 
 def score_files(cloud_path: str | Path, ctc_dir: str | Path, *,
-                methods: Sequence[str] = DEFAULT_METHODS,
+                methods: Sequence[str] = DEFAULT_METHODS, cameras: str | Path | None = None,
                 settings: ScoreSettings = ScoreSettings()) -> ScoreTable:
-    """Read an OC cloud file and a CTC folder and score them; writes nothing."""
+    """Read an OC cloud file and a CTC folder (and ``cameras``, a TUM file of the frames the
+    cloud came from, in its frame: `reconstruct`'s poses.txt) and score them; writes nothing."""
     from colonmatch.io.ply import read_ply, to_triangle_mesh
 
     cloud_path, ctc_dir = Path(cloud_path), Path(ctc_dir)
@@ -134,7 +143,13 @@ def score_files(cloud_path: str | Path, ctc_dir: str | Path, *,
             raise InputError(ctc_dir / "colon.ply", "the CTC mesh has no triangles")
         mesh = to_triangle_mesh(colon)
     P, nrm = validate_cloud(pcd, source=str(cloud_path))
-    return score(P, patches, methods=methods, surface=mesh, normals=nrm, settings=settings)
+    C = None
+    if cameras is not None:
+        from colonmatch.io.trajectory import read_tum
+
+        C = read_tum(cameras)[1][:, :3, 3]
+    return score(P, patches, methods=methods, surface=mesh, normals=nrm, cameras=C,
+                 settings=settings)
 
 
 def read_cloud(path: str | Path):
@@ -158,7 +173,8 @@ def read_cloud(path: str | Path):
 
 
 def score_to_dir(cloud_path: str | Path, ctc_dir: str | Path, out_dir: str | Path, *,
-                 methods: Sequence[str] = DEFAULT_METHODS, overwrite: bool = False,
+                 methods: Sequence[str] = DEFAULT_METHODS, cameras: str | Path | None = None,
+                 overwrite: bool = False,
                  settings: ScoreSettings = ScoreSettings()) -> ScoreTable:
     """`colonmatch score`: read the cloud and the CTC folder, score, write ``out_dir``."""
     from colonmatch.io.atomic import atomic_dir, check_output
@@ -166,9 +182,10 @@ def score_to_dir(cloud_path: str | Path, ctc_dir: str | Path, out_dir: str | Pat
     out_dir = Path(out_dir)
     for m in methods:
         get_method(m)
-    inputs = (cloud_path, ctc_dir)
+    inputs = (cloud_path, ctc_dir) + ((cameras,) if cameras is not None else ())
     check_output(out_dir, inputs=inputs, overwrite=overwrite)     # before the scoring
-    table = score_files(cloud_path, ctc_dir, methods=methods, settings=settings)
+    table = score_files(cloud_path, ctc_dir, methods=methods, cameras=cameras,
+                        settings=settings)
     with atomic_dir(out_dir, overwrite=overwrite, inputs=inputs, command="score") as tmp:
         write_score_dir(tmp, table)
     return table
