@@ -23,7 +23,7 @@ TEMPERATURE = 0.1        # of the softmax over log σ that gives an answer's pro
 # were polyp views whose reconstruction or fit failed, not folds. Methods not listed get no
 # confidence.
 CALIBRATION: dict[str, tuple[float, float, float]] = {
-    "matcher": (7.696, 1.705, -2.92),
+    "matcher": (8.274, 1.665, -2.026),
     "cpd": (11.02, 3.971, -7.602),
 }
 
