@@ -103,8 +103,8 @@ def local_run(cases, tmp_path_factory) -> Path:
     from colonmatch.run.batch import run_batch
 
     out = tmp_path_factory.mktemp("local") / "batch"
-    r = run_batch([cases / c for c in CASES], out, methods=("cpd",), workers=2, progress=False,
-                  settings=_small_settings())
+    r = run_batch([cases / c for c in CASES], out, methods=("cpd",), poses=("gt",), workers=2,
+                  progress=False, settings=_small_settings())
     assert (r.n_done, r.n_failed) == (3, 0), r.failures
     return out
 
@@ -184,7 +184,7 @@ def test_batch_survives_a_worker_killed_mid_case(cases, local_run, cluster, tmp_
     def go():
         try:
             result["r"] = run_batch([cases / c for c in CASES], out, methods=("cpd",),
-                                    scheduler=cluster.address, progress=False,
+                                    poses=("gt",), scheduler=cluster.address, progress=False,
                                     settings=_small_settings())
         except BaseException as exc:
             result["error"] = exc

@@ -282,7 +282,7 @@ def test_batch_with_a_broken_case_exits_1(patient_case, tmp_path, monkeypatch, c
     (broken / "intrinsics.json").write_text('{"width": "wide"}')
     out = tmp_path / "batch"
     code = _main(monkeypatch, "batch", str(patient_case), str(broken), "--out", str(out),
-                 "--method", "cpd")
+                 "--method", "cpd", "--poses", "gt")
     assert code == 1
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("error:")]
     assert len(err) == 1 and err[0].startswith("error: broken (poses gt): input error: ")

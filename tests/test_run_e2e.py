@@ -102,10 +102,11 @@ def test_demo_prints_the_ranking_and_names_only_final_paths(tmp_path):
     assert res.exit_code == 0, res.output
     rows = {line.split()[0]: line.split() for line in res.output.splitlines()
             if line.split() and line.split()[0] in ("matcher", "cpd")}
-    # method, best patch, label, correct rank, sigma correct, wrong/correct polyp
+    # method, answer (words), best patch, label, correct rank, sigma correct, wrong/correct
     for method in ("matcher", "cpd"):
-        assert rows[method][2] == "polyp" and rows[method][3] == "1", res.output
-    assert float(rows["cpd"][5]) > 1.5
+        assert rows[method][-4] == "polyp" and rows[method][-3] == "1", res.output
+        assert " ".join(rows[method][1:3]) == "polyp 2", res.output    # the answer: 15 mm
+    assert float(rows["cpd"][-1]) > 1.5
     assert (out / "result" / "report.md").is_file()
     for f in out.rglob("*"):
         if f.suffix in (".json", ".md", ".html", ".csv"):
