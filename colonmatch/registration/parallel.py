@@ -19,20 +19,20 @@ def parallel_map(fn: Callable, items: Sequence, *, settings: ScoreSettings,
     Returns:
         The values in the order of ``items``, and each one's wall time in seconds (len,).
     """
-    from threadpoolctl import threadpool_limits
     from tqdm import tqdm
+
+    from colonmatch.threads import one_blas_thread
 
     def timed(x):
         t = time.perf_counter()
         value = fn(x)
         return value, time.perf_counter() - t
 
-    bar = tqdm(total=len(items), desc=desc, disable=not settings.progress, leave=False)
     # One BLAS thread, with one worker too: OpenBLAS's own threads on top of ours
     # oversubscribe the cores (a 4-wide GEMM ran 10x slower with them), and its threaded
     # kernels sum in another order (colonmatch.threads).
-    limit = threadpool_limits(1, "blas")
-    try:
+    with tqdm(total=len(items), desc=desc, disable=not settings.progress, leave=False) as bar, \
+            one_blas_thread():
         if settings.workers <= 1:
             out = []
             for x in items:
@@ -40,9 +40,6 @@ def parallel_map(fn: Callable, items: Sequence, *, settings: ScoreSettings,
                 bar.update()
         else:
             out = _on_threads(timed, items, settings.workers, bar)
-    finally:
-        bar.close()
-        limit.restore_original_limits()
     return [v for v, _ in out], np.array([t for _, t in out], float)
 
 

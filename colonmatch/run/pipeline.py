@@ -42,12 +42,7 @@ class RunSettings:
 
     def with_workers(self, workers: int) -> RunSettings:
         """These settings on ``workers`` threads (plane sweep and scoring): the results are
-        the same bytes whatever the number."""
-        from colonmatch.errors import InputError
-        from colonmatch.registration.settings import _whole
-
-        if not _whole(workers) or workers < 1:
-            raise InputError("--workers", f"must be a whole number >= 1 (threads), got {workers!r}")
+        the same bytes whatever the number (``ScoreSettings`` checks ``workers``)."""
         r = dataclasses.replace
         return r(self, recon=r(self.recon, sweep=r(self.recon.sweep, threads=workers)),
                  score=r(self.score, workers=workers))
