@@ -1,17 +1,61 @@
-"""The examples the README names run, as a user would run them."""
+"""The examples the README names run, as a user would run them, and give the right answers."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
+def _run(*args, timeout=600) -> str:
+    r = subprocess.run([sys.executable, *map(str, args)], capture_output=True, text=True,
+                       timeout=timeout)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return r.stdout
+
+
 def test_phantom_pictures(small_paper_case, tmp_path):
-    r = subprocess.run([sys.executable, str(EXAMPLES / "01_phantom_pictures.py"), str(small_paper_case),
-                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    _run(EXAMPLES / "01_phantom_pictures.py", small_paper_case, "--out", tmp_path, timeout=300)
     for name in ("contact_sheet.png", "phantom_mesh.png"):
         assert (tmp_path / name).stat().st_size > 20_000
+
+
+@pytest.fixture(scope="module")
+def sweep_case(tmp_path_factory):
+    """A paper phantom with enough parallax for a reconstruction (640x180, 16 frames)."""
+    from data_tools.phantom import make_phantom
+
+    out = tmp_path_factory.mktemp("examples") / "case"
+    make_phantom(out, seed=0, preset="paper", width=640, height=180, n_frames=16, progress=False)
+    return out
+
+
+@pytest.mark.slow
+def test_stage_examples_find_the_polyp(sweep_case, tmp_path):
+    """02 (CTC) -> 03 (reconstruction) -> 04 (CPD vs ICP): each stage's example, chained."""
+    import json
+
+    target = json.loads((sweep_case / "truth.json").read_text(encoding="utf-8"))["target_polyp_id"]
+    out = _run(EXAMPLES / "02_ctc_patches.py", sweep_case, tmp_path)
+    assert re.search(rf"polyp {target} -> patch \d+", out)
+    out = _run(EXAMPLES / "03_reconstruct.py", sweep_case, tmp_path)
+    median = float(re.search(r"median ([0-9.]+) mm", out).group(1))
+    assert median < 1.0, out                          # given poses: the cloud lies on the wall
+    out = _run(EXAMPLES / "04_score_cpd_vs_icp.py", tmp_path)
+    cpd = re.search(r"^cpd .*polyp " + str(target) + r" rank (\d+)", out, re.MULTILINE)
+    assert cpd and int(cpd.group(1)) == 1, out
+
+
+@pytest.mark.slow
+def test_run_case_example_names_the_polyp(sweep_case, tmp_path):
+    import json
+
+    target = json.loads((sweep_case / "truth.json").read_text(encoding="utf-8"))["target_polyp_id"]
+    out = _run(EXAMPLES / "05_run_case.py", sweep_case, tmp_path / "result", "--poses", "gt")
+    assert re.search(rf"^matcher\s+polyp {target}\b", out, re.MULTILINE), out
+    assert (tmp_path / "result" / "report.md").is_file()

@@ -22,6 +22,20 @@ app = typer.Typer(
 )
 
 
+def _version(value: bool) -> None:
+    if value:
+        from colonmatch import __version__
+
+        typer.echo(f"colonmatch {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="Print the version and exit.")) -> None:
+    """Match polyps seen in optical colonoscopy to CT colonography (Roth et al., SPIE 2014)."""
+
+
 def _register() -> None:
     from colonmatch.cli import crop, ctc, phantom, reconstruct, run, score, view  # noqa: F401
 

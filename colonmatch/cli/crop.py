@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from colonmatch.cli import app
+from colonmatch.cli.options import overwrite_option
 
 
 @app.command("crop")
@@ -18,7 +19,7 @@ def crop_command(
     ctc: Path | None = typer.Option(None, "--ctc",
                                     help="CTC folder: crop to its patch radius (mm; for a cloud "
                                          "from given, metric poses)."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a non-empty --out."),
+    overwrite: bool = overwrite_option("--out"),
 ) -> None:
     """Crop the fused cloud to the view around the fixated polyp: a geodesic disc of --radius,
     of the CTC patch radius with --ctc, else of 0.6 x the median camera distance."""

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from colonmatch.cli import app
+from colonmatch.cli.options import overwrite_option
 from colonmatch.errors import InputError
 
 
@@ -31,7 +32,7 @@ def phantom(
     progressive: bool = typer.Option(False, help="Progressive instead of interlaced video."),
     fold_sweep: bool = typer.Option(False, help="Sweep around a fold, no polyp in view (the negative case)."),
     dicom: bool = typer.Option(False, help="Also write the CT as a DICOM series in ct_dicom/."),
-    overwrite: bool = typer.Option(False, help="Replace OUT if it exists."),
+    overwrite: bool = overwrite_option(),
 ) -> None:
     """Generate a colon phantom: CT, printed wall (STL), painted-wall video, ground truth."""
     from data_tools.phantom import make_phantom

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from colonmatch.cli import app
+from colonmatch.cli.options import overwrite_option, workers_option, workers_or_cores
 
 RECORD_PATHS_HELP = ("Name the inputs by absolute paths in the results (run.json, the "
                      "report, reconstruction.json). Off by default: input paths often hold a "
@@ -35,8 +36,8 @@ def run(
     out: Path = typer.Option(..., "--out", help="Result folder to create."),
     poses: str = typer.Option("auto", help="auto (trajectory.txt if present, else track), track, gt, or a TUM file."),
     method: list[str] = typer.Option(None, "--method", help="Scoring methods (default: all but pycpd)."),
-    overwrite: bool = typer.Option(False, help="Replace OUT if it exists."),
-    workers: int = typer.Option(2, help="Threads for the plane sweep and the scoring (results do not depend on it)."),
+    overwrite: bool = overwrite_option(),
+    workers: int | None = workers_option("the plane sweep and the scoring"),
     record_paths: bool = typer.Option(False, "--record-paths", help=RECORD_PATHS_HELP),
 ) -> None:
     """Run the whole pipeline on one case: CTC patches, OC reconstruction, scoring, report."""
@@ -44,7 +45,7 @@ def run(
 
     from colonmatch.run import RunSettings, run_case
 
-    settings = RunSettings(poses=poses).with_workers(workers)
+    settings = RunSettings(poses=poses).with_workers(workers_or_cores(workers))
     if method:
         settings = dataclasses.replace(settings, methods=tuple(method))
     result = run_case(case, out, settings=settings, overwrite=overwrite,
@@ -57,10 +58,10 @@ def demo(
     out: Path = typer.Option(Path("demo_out"), "--out", help="Folder for the phantom and the result."),
     seed: int = typer.Option(0, help="Phantom seed."),
     poses: str = typer.Option("track", help="track (from the video, as the paper did), gt (the phantom's true poses: an oracle), or auto."),
-    workers: int = typer.Option(2, help="Threads for the plane sweep and the scoring (results do not depend on it)."),
+    workers: int | None = workers_option("the plane sweep and the scoring"),
     size: str = typer.Option(None, help="Video size WIDTHxHEIGHT (default the paper's 1920x540)."),
     frames: int = typer.Option(None, help="Video frames (default 48)."),
-    overwrite: bool = typer.Option(False, help="Replace OUT if it exists."),
+    overwrite: bool = overwrite_option(),
     record_paths: bool = typer.Option(False, "--record-paths", help=RECORD_PATHS_HELP),
 ) -> None:
     """The main job end to end: a `paper` phantom, then `run` on it, then the report."""
@@ -71,7 +72,7 @@ def demo(
     if frames is not None:
         overrides["n_frames"] = frames
     _print_ranking(run_demo(out, seed=seed, poses=poses, phantom=overrides, overwrite=overwrite,
-                            record_paths=record_paths, workers=workers, echo=typer.echo))
+                            record_paths=record_paths, workers=workers_or_cores(workers), echo=typer.echo))
 
 
 @app.command("batch")

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from colonmatch.cli import app
+from colonmatch.cli.options import overwrite_option, workers_option, workers_or_cores
 
 
 @app.command("score")
@@ -22,8 +23,8 @@ def score_command(
                                  "came from, in its frame (reconstruct's poses.txt): the "
                                  "matcher keeps the registered scope inside the colon."),
     seed: int = typer.Option(0, "--seed"),
-    workers: int = typer.Option(2, "--workers"),
-    overwrite: bool = typer.Option(False, "--overwrite"),
+    workers: int | None = workers_option("the registrations"),
+    overwrite: bool = overwrite_option("--out"),
 ) -> None:
     """Register CLOUD to every CTC patch with each method; write scores.csv, transforms.npz,
     summary.json."""
@@ -31,7 +32,7 @@ def score_command(
     from colonmatch.scoring import DEFAULT_METHODS, score_to_dir
     from colonmatch.scoring.answers import describe
 
-    s = resolve_score_settings(ScoreSettings(seed=seed, workers=workers), metric=metric)
+    s = resolve_score_settings(ScoreSettings(seed=seed, workers=workers_or_cores(workers)), metric=metric)
     table = score_to_dir(cloud, ctc_dir, out, methods=tuple(method or DEFAULT_METHODS),
                          cameras=cameras, overwrite=overwrite, settings=s)
     for name, summ in table.summary().items():
