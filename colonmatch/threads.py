@@ -19,6 +19,21 @@ import contextlib
 from collections.abc import Iterator
 
 
+def machine_cores() -> int:
+    """The cores this process may run on (a cluster job's share, not the whole node)."""
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:          # not Linux
+        return os.cpu_count() or 1
+
+
+def threads_or_cores(threads: int | None) -> int:
+    """A thread count as set, or the machine's cores for ``None`` (the default setting)."""
+    return machine_cores() if threads is None else int(threads)
+
+
 @contextlib.contextmanager
 def one_blas_thread() -> Iterator[None]:
     """BLAS on one thread inside the block (threadpoolctl); restored after."""

@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from colonmatch.cli import app
-from colonmatch.cli.options import overwrite_option, workers_option, workers_or_cores
+from colonmatch.cli.options import overwrite_option, workers_option
 
 RECORD_PATHS_HELP = ("Name the inputs by absolute paths in the results (run.json, the "
                      "report, reconstruction.json). Off by default: input paths often hold a "
@@ -45,7 +45,7 @@ def run(
 
     from colonmatch.run import RunSettings, run_case
 
-    settings = RunSettings(poses=poses).with_workers(workers_or_cores(workers))
+    settings = RunSettings(poses=poses).with_workers(workers)
     if method:
         settings = dataclasses.replace(settings, methods=tuple(method))
     result = run_case(case, out, settings=settings, overwrite=overwrite,
@@ -72,7 +72,7 @@ def demo(
     if frames is not None:
         overrides["n_frames"] = frames
     _print_ranking(run_demo(out, seed=seed, poses=poses, phantom=overrides, overwrite=overwrite,
-                            record_paths=record_paths, workers=workers_or_cores(workers), echo=typer.echo))
+                            record_paths=record_paths, workers=workers, echo=typer.echo))
 
 
 @app.command("batch")

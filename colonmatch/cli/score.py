@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from colonmatch.cli import app
-from colonmatch.cli.options import overwrite_option, workers_option, workers_or_cores
+from colonmatch.cli.options import overwrite_option, workers_option
 
 
 @app.command("score")
@@ -32,7 +32,7 @@ def score_command(
     from colonmatch.scoring import DEFAULT_METHODS, score_to_dir
     from colonmatch.scoring.answers import describe
 
-    s = resolve_score_settings(ScoreSettings(seed=seed, workers=workers_or_cores(workers)), metric=metric)
+    s = resolve_score_settings(ScoreSettings(seed=seed, workers=workers), metric=metric)
     table = score_to_dir(cloud, ctc_dir, out, methods=tuple(method or DEFAULT_METHODS),
                          cameras=cameras, overwrite=overwrite, settings=s)
     for name, summ in table.summary().items():

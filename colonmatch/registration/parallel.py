@@ -21,7 +21,7 @@ def parallel_map(fn: Callable, items: Sequence, *, settings: ScoreSettings,
     """
     from tqdm import tqdm
 
-    from colonmatch.threads import one_blas_thread
+    from colonmatch.threads import one_blas_thread, threads_or_cores
 
     def timed(x):
         t = time.perf_counter()
@@ -33,13 +33,14 @@ def parallel_map(fn: Callable, items: Sequence, *, settings: ScoreSettings,
     # kernels sum in another order (colonmatch.threads).
     with tqdm(total=len(items), desc=desc, disable=not settings.progress, leave=False) as bar, \
             one_blas_thread():
-        if settings.workers <= 1:
+        workers = threads_or_cores(settings.workers)
+        if workers <= 1:
             out = []
             for x in items:
                 out.append(timed(x))
                 bar.update()
         else:
-            out = _on_threads(timed, items, settings.workers, bar)
+            out = _on_threads(timed, items, workers, bar)
     return [v for v, _ in out], np.array([t for _, t in out], float)
 
 

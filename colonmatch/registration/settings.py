@@ -28,13 +28,13 @@ class ScoreSettings:
     matcher: MatcherSettings = MatcherSettings()
     inlier_mm: float = 2.0          # fitness of CPD: share of points with a patch point nearer
     seed: int = 0
-    workers: int = 2
+    workers: int | None = None      # threads; None: the machine's cores (same bytes for any)
     progress: bool = True
 
     def __post_init__(self) -> None:
         from colonmatch.errors import InputError
 
-        if not _whole(self.workers) or self.workers < 1:
+        if self.workers is not None and (not _whole(self.workers) or self.workers < 1):
             raise InputError("--workers", f"must be a whole number >= 1 (threads), got {self.workers!r}")
         if not _whole(self.seed) or self.seed < 0:
             raise InputError("--seed", f"must be a whole number >= 0, got {self.seed!r}")

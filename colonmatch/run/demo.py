@@ -13,13 +13,14 @@ from colonmatch.run.pipeline import RunResult, RunSettings, run_case
 
 def run_demo(out: str | Path = "demo_out", *, seed: int = 0, poses: str = "track",
              phantom: dict | None = None, overwrite: bool = False, record_paths: bool = False,
-             workers: int = 2, echo=print) -> RunResult:
+             workers: int | None = None, echo=print) -> RunResult:
     """Make the `paper` phantom in ``out/case`` and run the pipeline on it into ``out/result``.
 
     Args:
         poses: ``track`` (from the video, free scale: the paper's setting), ``gt`` (the
             phantom's true poses, metric: an oracle) or ``auto``.
-        workers: threads for the plane sweep and the scoring; the results do not depend on it.
+        workers: threads for the plane sweep and the scoring (None: the machine's cores);
+            the results do not depend on it.
         phantom: overrides of the phantom's settings (e.g. ``width``, ``height``,
             ``n_frames``); default the paper's 1920×540, 48 frames.
         overwrite: replace ``out/case`` and ``out/result``; anything else in ``out`` is kept.

@@ -40,9 +40,10 @@ class RunSettings:
     # monocular video have a free scale, so it is estimated. "auto" decides by the poses.
     metric_scale: str = "auto"          # auto | yes | no
 
-    def with_workers(self, workers: int) -> RunSettings:
+    def with_workers(self, workers: int | None) -> RunSettings:
         """These settings on ``workers`` threads (plane sweep and scoring): the results are
-        the same bytes whatever the number (``ScoreSettings`` checks ``workers``)."""
+        the same bytes whatever the number (``ScoreSettings`` checks ``workers``; None: the
+        machine's cores)."""
         r = dataclasses.replace
         return r(self, recon=r(self.recon, sweep=r(self.recon.sweep, threads=workers)),
                  score=r(self.score, workers=workers))

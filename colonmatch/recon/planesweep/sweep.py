@@ -20,6 +20,7 @@ from colonmatch.recon.planesweep.operands import (
     local_std,
     sweep_operands,
 )
+from colonmatch.threads import threads_or_cores
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,7 +42,8 @@ class SweepSettings:
         min_texture: reject pixels whose local standard deviation (gray levels, in the
             window) is below this (textureless).
         min_view_fraction: reject pixels seen by fewer than this fraction of the views.
-        threads: planes swept in parallel runs (see :func:`sweep`).
+        threads: planes swept in parallel runs (see :func:`sweep`); None: the machine's
+            cores. The depths are the same bytes whatever the number.
     """
 
     n_views: int = 32
@@ -53,7 +55,7 @@ class SweepSettings:
     min_margin: float = 0.02
     min_texture: float = 2.0
     min_view_fraction: float = 0.5
-    threads: int = 2
+    threads: int | None = None
 
     def __post_init__(self) -> None:
         if self.cost not in COSTS:
@@ -196,7 +198,8 @@ def plane_sweep(ref: np.ndarray, views: Sequence[np.ndarray | Operands], K: np.n
     depths = inverse_depth_planes(rng[0], rng[1], settings.n_planes)
     minima = sweep(ref if ref_operands is None else ref_operands, views, K, T_view_ref,
                    depths, cost=settings.cost,
-                   window=settings.window, callback=callback, threads=settings.threads)
+                   window=settings.window, callback=callback,
+                   threads=threads_or_cores(settings.threads))
     depth, ratio, interior = select_depth(minima, depths)
     if settings.cost == "zncc":
         margin = np.where(np.isfinite(minima.c_second), minima.c_second - minima.c_best, 2.0)
