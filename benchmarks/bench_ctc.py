@@ -107,7 +107,7 @@ def seen_wall_extent(case: Path, mesh_V: np.ndarray, mesh_F: np.ndarray, anchor_
     from colonmatch.io.intrinsics import read_intrinsics
     from colonmatch.io.trajectory import read_tum
 
-    truth = json.loads((case / "truth.json").read_text())
+    truth = json.loads((case / "truth.json").read_text(encoding="utf-8"))
     K = read_intrinsics(case / "intrinsics.json")
     if truth["video"]["interlaced"]:
         K = K.upper_field()
@@ -163,7 +163,7 @@ def phantom_figures(case: Path, out: Path) -> None:
     r = extract_ctc(case / "ct.nii.gz", out, settings=CTCSettings(), annotations=case / "truth.json",
                     overwrite=True)
     wall_s = time.perf_counter() - t
-    truth = json.loads((case / "truth.json").read_text())
+    truth = json.loads((case / "truth.json").read_text(encoding="utf-8"))
     ps = r.patches
     print(f"phantom {case}: {len(ps)} patches in {wall_s:.1f} s, lumen {r.lumen_volume_ml:.1f} ml, "
           f"{r.n_triangles} triangles; labels " + ", ".join(

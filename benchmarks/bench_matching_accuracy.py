@@ -43,7 +43,7 @@ def phantom_cases(work: Path, radius_mm: float, n_clouds: int, views_per_polyp: 
         patches = load_patches(ctc)
         wall = o3d.io.read_triangle_mesh(str(case / "phantom.stl"))
         colon = o3d.io.read_triangle_mesh(str(ctc / "colon.ply"))
-        truth = json.loads((case / "truth.json").read_text())
+        truth = json.loads((case / "truth.json").read_text(encoding="utf-8"))
         polyps = []
         for p in truth["polyps"]:
             idx = np.flatnonzero(patches.polyp_ids == p["id"])
@@ -104,7 +104,7 @@ def main() -> None:
              else phantom_cases(work, args.radius, args.clouds, args.views_per_polyp))
     records = []
     if args.resume and args.json and args.json.is_file():
-        records = json.loads(args.json.read_text())
+        records = json.loads(args.json.read_text(encoding="utf-8"))
         if any(set(methods) - set(r) for r in records):
             sys.exit(f"{args.json}: its records lack some of the methods {methods}")
     done = len(records)
@@ -138,12 +138,12 @@ def main() -> None:
                                 f"{int(rec[m]['polyp_top1'])} {rec[m]['time_s']:5.1f}s"
                                 for m in methods)
                 if args.json:
-                    args.json.write_text(json.dumps(records, indent=1))
+                    args.json.write_text(json.dumps(records, indent=1), encoding="utf-8")
                 print(f"[{len(records):2d}] {name} patch {pidx} ({diam:.1f} mm) view {v}: {line}",
                       flush=True)
     print_table(records, methods, args)
     if args.json:
-        args.json.write_text(json.dumps(records, indent=1))
+        args.json.write_text(json.dumps(records, indent=1), encoding="utf-8")
 
 
 def print_table(records, methods, args) -> None:

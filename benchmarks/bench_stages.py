@@ -89,7 +89,7 @@ def run_poses(case, out: Path, ctc, mode: str, methods) -> tuple[list, float, fl
 
     probe, rows = Probe(), []
     # A progressive case as `colonmatch reconstruct --progressive` takes it: full frames, half size.
-    progressive = not json.loads((case.root / "phantom.json").read_text())["interlaced"]
+    progressive = not json.loads((case.root / "phantom.json").read_text(encoding="utf-8"))["interlaced"]
     frames = FrameSettings(upper_field=False, scale=(0.5, 0.5)) if progressive else FrameSettings()
     stages = {"load_frames": "frames", "track_camera": "tracking", "_read_poses": "tracking",
               "check_parallax": "tracking", "estimate_depth_range": "depth range",

@@ -3,10 +3,10 @@
 Both see the same frames: the video decoded and prepared as `reconstruct` prepares it (upper
 field, half width, undistorted, grayscale; progressive cases full frames at half size), with
 the same highlight masks, and the same pinhole intrinsics, which COLMAP holds fixed. Per case:
-frames registered, ATE and wall time. ATE: the registered poses are aligned to the truth by
-one similarity (Umeyama 1991, with scale, as `colonmatch.recon.evaluate.align_trajectory`
-does: camera centres plus a point along each camera axis, so roll is fixed too), then the
-RMS of the camera-centre errors, in mm and over the true path length of those frames.
+frames registered, ATE and wall time. ATE: as `evo_ape --align --correct_scale` computes it
+(`colonmatch.recon.evaluate.absolute_trajectory_error`): the registered camera centres aligned
+to the true ones by one similarity (Umeyama 1991, with scale), then the RMS of the
+camera-centre errors, in mm and over the true path length of those frames.
 
 Wall times: ours is `track_camera` alone (as `reconstruct` times "tracking"; no plane sweep);
 COLMAP's is SIFT extraction + sequential matching + incremental mapping (CPU), not the writing
@@ -94,7 +94,7 @@ PEERS = {"colmap": ColmapSettings(),
 
 def case_frames(case: Path) -> Frames:
     """The frames `reconstruct` sees for a phantom case (as `colonmatch reconstruct` takes it)."""
-    progressive = not json.loads((case / "phantom.json").read_text())["interlaced"]
+    progressive = not json.loads((case / "phantom.json").read_text(encoding="utf-8"))["interlaced"]
     settings = FrameSettings(upper_field=False, scale=(0.5, 0.5)) if progressive else FrameSettings()
     return load_frames(case / "video.mp4", read_intrinsics(case / "intrinsics.json"),
                        settings=settings)

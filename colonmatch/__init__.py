@@ -9,7 +9,14 @@ Every command has a Python twin here, imported lazily so that ``import colonmatc
 - :func:`run_case` (``colonmatch run``), :func:`run_demo` (``colonmatch demo``),
   :func:`run_batch` (``colonmatch batch``).
 - :func:`load_score_dir`, :func:`load_summary` read a score folder back.
-- :func:`load_patches`, :func:`read_ct`, :func:`read_tum`, :func:`read_intrinsics`.
+- :func:`calibrate` (``colonmatch calibrate``): checkerboard images or video → intrinsics.
+- :func:`write_exports`: σ on the colon (.vtp), the registered OC cloud, ITK .tfm, Slicer
+  markups of the candidates (``colonmatch score`` writes them in ``score/slicer/``).
+- Inputs: :func:`load_patches`, :func:`read_ct` and :func:`list_series` (DICOM series),
+  :func:`read_tum`, :class:`PoseSource` and :func:`poses_for_frames` (a tracker's or COLMAP's
+  poses at the frame times), :func:`read_intrinsics` (JSON or OpenCV YAML/XML),
+  :func:`read_markups` / :func:`write_markups` (3D Slicer), :func:`iter_raw_frames`
+  (a video, streamed).
 """
 
 from __future__ import annotations
@@ -31,6 +38,10 @@ _EXPORTS = {
     "run_batch": "colonmatch.run.batch",
     "read_ct": "colonmatch.io.ct", "read_tum": "colonmatch.io", "write_tum": "colonmatch.io",
     "read_intrinsics": "colonmatch.io", "Intrinsics": "colonmatch.io", "InputError": "colonmatch.errors",
+    "calibrate": "colonmatch.calib", "write_exports": "colonmatch.scoring.exports",
+    "list_series": "colonmatch.io.ct", "PoseSource": "colonmatch.io.poses",
+    "poses_for_frames": "colonmatch.io.poses", "read_markups": "colonmatch.io.markups",
+    "write_markups": "colonmatch.io.markups", "iter_raw_frames": "colonmatch.recon.frames",
 }
 __all__ = sorted(_EXPORTS)
 

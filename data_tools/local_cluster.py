@@ -59,7 +59,7 @@ class Cluster:
             if self.procs[0].poll() is not None:
                 raise RuntimeError(f"dask scheduler exited:\n{self.logs()}")
             try:
-                return json.loads(scheduler_file.read_text())["address"]
+                return json.loads(scheduler_file.read_text(encoding="utf-8"))["address"]
             except (FileNotFoundError, ValueError, KeyError):
                 time.sleep(0.2)
         raise TimeoutError(f"no scheduler address in {timeout_s} s:\n{self.logs()}")
@@ -77,7 +77,7 @@ class Cluster:
             return len(client.scheduler_info(n_workers=-1)["workers"])
 
     def logs(self) -> str:
-        return "\n".join(f"--- {f.name}\n{f.read_text(errors='replace')[-3000:]}"
+        return "\n".join(f"--- {f.name}\n{f.read_text(errors='replace', encoding='utf-8')[-3000:]}"
                          for f in sorted(self.folder.glob("*.log")))
 
     def kill(self, proc: subprocess.Popen) -> None:

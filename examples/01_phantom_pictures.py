@@ -42,7 +42,7 @@ def mesh_picture(case: Path, out: Path) -> Path:
     """Ray-cast the wall cut open along the colon, once from each side, polyps marked."""
     from colonmatch.transforms import look_at
 
-    truth = json.loads((case / "truth.json").read_text())
+    truth = json.loads((case / "truth.json").read_text(encoding="utf-8"))
     mesh = o3d.io.read_triangle_mesh(str(case / "phantom.stl"))
     v, tri = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
     centre_line = np.asarray(truth["centerline_mm"])

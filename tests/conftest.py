@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
+
+# OpenCV reads FFmpeg's log level once, when a test first opens a video in this process: the
+# CLI sets it before that (colonmatch.cli.main), and tests that run the CLI in-process after
+# another test opened a video must see the same quiet FFmpeg.
+os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 
 
 @pytest.fixture(scope="session")
@@ -12,6 +19,16 @@ def small_paper_case(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("phantom") / "paper_small"
     make_phantom(out, seed=0, preset="paper", width=320, height=90, n_frames=6, progress=False)
+    return out
+
+
+@pytest.fixture(scope="session")
+def sweep_case(tmp_path_factory):
+    """A paper phantom with enough parallax for a reconstruction (640x180, 16 frames)."""
+    from data_tools.phantom import make_phantom
+
+    out = tmp_path_factory.mktemp("phantom") / "paper_sweep"
+    make_phantom(out, seed=0, preset="paper", width=640, height=180, n_frames=16, progress=False)
     return out
 
 

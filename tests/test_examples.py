@@ -25,16 +25,6 @@ def test_phantom_pictures(small_paper_case, tmp_path):
         assert (tmp_path / name).stat().st_size > 20_000
 
 
-@pytest.fixture(scope="module")
-def sweep_case(tmp_path_factory):
-    """A paper phantom with enough parallax for a reconstruction (640x180, 16 frames)."""
-    from data_tools.phantom import make_phantom
-
-    out = tmp_path_factory.mktemp("examples") / "case"
-    make_phantom(out, seed=0, preset="paper", width=640, height=180, n_frames=16, progress=False)
-    return out
-
-
 @pytest.mark.slow
 def test_stage_examples_find_the_polyp(sweep_case, tmp_path):
     """02 (CTC) -> 03 (reconstruction) -> 04 (CPD vs ICP): each stage's example, chained."""
@@ -59,3 +49,11 @@ def test_run_case_example_names_the_polyp(sweep_case, tmp_path):
     out = _run(EXAMPLES / "05_run_case.py", sweep_case, tmp_path / "result", "--poses", "gt")
     assert re.search(rf"^matcher\s+polyp {target}\b", out, re.MULTILINE), out
     assert (tmp_path / "result" / "report.md").is_file()
+
+
+def test_calibrate_example_recovers_the_camera(tmp_path):
+    out = _run(EXAMPLES / "06_calibrate.py", tmp_path / "board", "--model", "fisheye", timeout=300)
+    assert float(re.search(r"RMS reprojection error ([0-9.]+) px", out).group(1)) < 0.3
+    for name in ("fx", "fy", "cx", "cy"):
+        error_pct = float(re.search(rf"{name}: .*\(([-+0-9.]+) %\)", out).group(1))
+        assert abs(error_pct) < 0.5, out

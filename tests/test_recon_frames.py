@@ -106,3 +106,32 @@ def test_specular_mask_is_thresholded_and_dilated():
     high = load_frames(np.stack([img, img]), k,
                        settings=dataclasses.replace(fs, specular_threshold=251.0))
     assert not high.specular.any()
+
+
+def test_half_size_for_the_scan_and_full_size():
+    k = Intrinsics(width=1920, height=1080, fx=1000.0, fy=1000.0, cx=959.5, cy=539.5)
+    half = FrameSettings(scale=None)
+    assert (processed_intrinsics(k, half).width, processed_intrinsics(k, half).height) == (
+        960, 540)                                              # field 1920×540, half width
+    prog = FrameSettings(upper_field=False, scale=None)
+    assert processed_intrinsics(k, prog).fx == pytest.approx(500.0)
+    assert processed_intrinsics(k, prog).height == 540
+    full = FrameSettings(upper_field=True, scale=(1.0, 1.0))
+    kf = processed_intrinsics(k, full)
+    assert (kf.width, kf.height, kf.fy) == (1920, 540, 500.0)
+    with pytest.raises(ValueError, match="detect the scan"):
+        processed_intrinsics(k, FrameSettings(upper_field=None))
+
+
+def test_arrays_take_a_range_of_indices_but_not_of_seconds():
+    k = Intrinsics(width=64, height=48, fx=50.0, fy=50.0, cx=31.5, cy=23.5)
+    raw = np.stack([np.full((48, 64), 20 + 10 * i, np.uint8) for i in range(10)])
+    fs = FrameSettings(upper_field=False, scale=(1.0, 1.0), start=1, end=9, step=3,
+                       detect_mask=False)
+    fr = prepare_frames(raw, k, settings=fs)
+    assert fr.indices.tolist() == [1, 4, 7] and np.isnan(fr.times_s).all()
+    assert [int(g[0, 0]) for g in fr.gray] == [30, 60, 90]
+    with pytest.raises(InputError, match="no clock"):
+        prepare_frames(raw, k, settings=dataclasses.replace(fs, start=0.5))
+    with pytest.raises(InputError, match="at least 2 frames.*selection"):
+        prepare_frames(raw, k, settings=dataclasses.replace(fs, start=8))

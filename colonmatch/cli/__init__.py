@@ -37,9 +37,9 @@ def _root(version: bool = typer.Option(False, "--version", callback=_version, is
 
 
 def _register() -> None:
-    from colonmatch.cli import crop, ctc, phantom, reconstruct, run, score, view  # noqa: F401
+    from colonmatch.cli import calibrate, crop, ctc, phantom, reconstruct, run, score, view  # noqa: F401
 
-    del crop, ctc, phantom, reconstruct, run, score, view
+    del calibrate, crop, ctc, phantom, reconstruct, run, score, view
 
 
 class _Interrupted(BaseException):

@@ -14,3 +14,82 @@ def workers_option(what: str) -> int | None:
     """``--workers N``; left out (None), the library takes the machine's cores."""
     return typer.Option(None, "--workers", metavar="N", show_default="the machine's cores",
                         help=f"Threads for {what}; the results are the same bytes whatever N.")
+
+
+# --- Given poses: one set of options for `reconstruct` and `run` -------------------------
+
+def pose_format_option() -> str:
+    return typer.Option("auto", "--poses-format",
+                        help="tum, colmap (a model folder or its images.txt/.bin), or auto.")
+
+
+def pose_units_option() -> str:
+    return typer.Option("mm", "--poses-units", help="Length unit of a TUM file: mm or m.")
+
+
+def sensor_cam_option():
+    return typer.Option(None, "--T-sensor-cam", metavar="FILE",
+                        help="Hand-eye transform of an EM sensor: the camera's pose in the "
+                             "sensor's frame, 4x4 (mm), so T_world_cam = T_world_sensor @ "
+                             "T_sensor_cam (16 numbers, or JSON {\"T_sensor_cam\": ...}).")
+
+
+def pose_offset_option() -> float:
+    return typer.Option(0.0, "--poses-time-offset", metavar="S",
+                        help="Tracker clock minus video clock, seconds.")
+
+
+def pose_gap_option() -> float:
+    return typer.Option(0.1, "--max-pose-gap", metavar="S",
+                        help="Longest gap between two tracker samples a frame may be "
+                             "interpolated in, seconds.")
+
+
+def pose_source(poses, *, fmt: str, units: str, T_sensor_cam, offset_s: float, max_gap_s: float):
+    """A :class:`colonmatch.io.poses.PoseSource` from the options (None: no file given)."""
+    from colonmatch.errors import InputError
+    from colonmatch.io.poses import PoseSource, read_T_sensor_cam
+
+    if poses is None:
+        if T_sensor_cam is not None:
+            raise InputError("--T-sensor-cam", "needs --poses (the sensor's trajectory)")
+        return None
+    T = None if T_sensor_cam is None else read_T_sensor_cam(T_sensor_cam)
+    try:
+        return PoseSource(poses, format=fmt, units=units,
+                          T_sensor_cam=None if T is None else tuple(map(tuple, T.tolist())),
+                          time_offset_s=offset_s, max_gap_s=max_gap_s)
+    except InputError as exc:       # PoseSource names its fields; the user typed options
+        names = {"format": "--poses-format", "units": "--poses-units",
+                 "max_gap_s": "--max-pose-gap", "time_offset_s": "--poses-time-offset"}
+        raise InputError(names.get(exc.source, exc.source), exc.problem) from None
+
+
+# --- Frames: the selection and scan of `reconstruct` and `run` ---------------------------
+
+def scan_settings(scan: str, progressive: bool, full_size: bool, base) -> dict:
+    """FrameSettings' upper_field and scale for --scan, --progressive and --full-size."""
+    from colonmatch.errors import InputError
+
+    scans = {"interlaced": True, "progressive": False, "auto": None}
+    if scan not in scans:
+        raise InputError("--scan", f"must be one of {', '.join(scans)}, got {scan!r}")
+    if progressive:
+        if scan == "auto":
+            raise InputError("--progressive", "contradicts --scan auto")
+        scan = "progressive"
+    if scan == "interlaced" and not full_size:
+        return {"upper_field": base.upper_field, "scale": base.scale}     # the paper's
+    # None: half size for the scan found (auto); progressive half size = (0.5, 0.5).
+    scale = (1.0, 1.0) if full_size else (None if scan == "auto" else (0.5, 0.5))
+    return {"upper_field": scans[scan], "scale": scale}
+
+
+def frame_bound(name: str, seconds: float | None, frame: int | None):
+    """--start/--end (seconds, a float) or --start-frame/--end-frame (an index, an int)."""
+    from colonmatch.errors import InputError
+
+    if seconds is not None and frame is not None:
+        raise InputError(f"--{name}", f"give --{name} (seconds) or --{name}-frame (index), "
+                         "not both")
+    return float(seconds) if seconds is not None else frame

@@ -7,7 +7,18 @@ from pathlib import Path
 import typer
 
 from colonmatch.cli import app
-from colonmatch.cli.options import overwrite_option, workers_option
+from colonmatch.cli.options import (
+    frame_bound,
+    overwrite_option,
+    pose_format_option,
+    pose_gap_option,
+    pose_offset_option,
+    pose_source,
+    pose_units_option,
+    scan_settings,
+    sensor_cam_option,
+    workers_option,
+)
 
 RECORD_PATHS_HELP = ("Name the inputs by absolute paths in the results (run.json, the "
                      "report, reconstruction.json). Off by default: input paths often hold a "
@@ -34,7 +45,19 @@ def _print_ranking(result) -> None:
 def run(
     case: Path = typer.Argument(..., help="Case folder (ct.nii.gz, video.mp4 or frames/, intrinsics.json, ...)."),
     out: Path = typer.Option(..., "--out", help="Result folder to create."),
-    poses: str = typer.Option("auto", help="auto (trajectory.txt if present, else track), track, gt, or a TUM file."),
+    poses: str = typer.Option("auto", help="auto (trajectory.txt if present, else track), track, gt, or a TUM file or COLMAP model."),
+    poses_format: str = pose_format_option(),
+    poses_units: str = pose_units_option(),
+    T_sensor_cam: Path | None = sensor_cam_option(),
+    poses_time_offset: float = pose_offset_option(),
+    max_pose_gap: float = pose_gap_option(),
+    series: str | None = typer.Option(None, "--series", help="The CT series of a DICOM folder "
+                                      "holding several: UID, a unique prefix, number or #K "
+                                      "(`colonmatch ctc FOLDER --list-series`)."),
+    start: float | None = typer.Option(None, "--start", help="First frame at this time, seconds."),
+    end: float | None = typer.Option(None, "--end", help="Frames before this time, seconds."),
+    step: int = typer.Option(1, "--step", help="Every STEP-th frame of the range."),
+    scan: str = typer.Option("interlaced", "--scan", help="interlaced (the paper), progressive or auto."),
     method: list[str] = typer.Option(None, "--method", help="Scoring methods (default: all but pycpd)."),
     overwrite: bool = overwrite_option(),
     workers: int | None = workers_option("the plane sweep and the scoring"),
@@ -45,7 +68,19 @@ def run(
 
     from colonmatch.run import RunSettings, run_case
 
-    settings = RunSettings(poses=poses).with_workers(workers)
+    # The pose options are checked here, as `reconstruct` checks them (the path is the case's).
+    source = pose_source(Path("poses"), fmt=poses_format, units=poses_units,
+                         T_sensor_cam=T_sensor_cam, offset_s=poses_time_offset,
+                         max_gap_s=max_pose_gap)
+    settings = RunSettings(poses=poses, poses_format=poses_format, poses_units=poses_units,
+                           T_sensor_cam=source.T_sensor_cam, poses_time_offset_s=poses_time_offset,
+                           max_pose_gap_s=max_pose_gap, series=series).with_workers(workers)
+    frames = settings.recon.frames
+    frames = dataclasses.replace(frames, **scan_settings(scan, False, False, frames),
+                                 start=frame_bound("start", start, None),
+                                 end=frame_bound("end", end, None), step=step)
+    settings = dataclasses.replace(settings, recon=dataclasses.replace(settings.recon,
+                                                                        frames=frames))
     if method:
         settings = dataclasses.replace(settings, methods=tuple(method))
     result = run_case(case, out, settings=settings, overwrite=overwrite,

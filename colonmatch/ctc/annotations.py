@@ -1,10 +1,29 @@
-"""Polyp (and fold) annotations: a CTC report's CSV or a phantom's truth.json, in CT mm (LPS)."""
+"""Polyp (and fold) annotations in CT mm (LPS): a CTC report's CSV, a 3D Slicer point list
+(``.mrk.json``, read by :mod:`colonmatch.io.markups`) or a phantom's truth.json.
+
+A Slicer point gives a polyp's position, its label the polyp's id and its description the
+diameter:
+
+- id: the number in a label such as ``3``, ``P3``, ``polyp 3``, ``Polyp-3`` or Slicer's own
+  ``F-3``, when every label of the file has one and no two repeat; otherwise the points are
+  numbered 1, 2, ... in file order (one rule for the whole file, never a mix).
+- diameter: the first length in the description (``8 mm``, ``8.5mm``, ``1.2 cm``); without
+  one, :data:`DEFAULT_DIAMETER_MM` and ``diameter_given`` False. The CTC stage uses the
+  diameter only as a scale: an annotation may lie up to diameter + 5 mm off the wall, and the
+  wall around the polyp is fitted in a ring one to two diameters out to find the polyp's top
+  (``colonmatch.ctc.pipeline._polyp_top``). A guess of 10 mm serves the polyps a CTC report
+  lists (C-RADS reports those of 6 mm and more; 10 mm is its threshold for "large"): the ring
+  then clears polyps up to about 2 cm across, and a point picked on the polyp's surface (as
+  one does in Slicer) is at most a few mm off the wall. Give the size where it is known: the
+  report shows it.
+"""
 
 from __future__ import annotations
 
 import csv
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -15,15 +34,23 @@ CSV_HEADER = ("polyp_id", "x", "y", "z", "diameter_mm")
 # Polyp diameters a CTC report can give: diminutive polyps start at about 1 mm and the largest
 # masses are a few cm; outside 0.5-100 mm the column is in the wrong unit (m, um) or broken.
 DIAMETER_MM = (0.5, 100.0)
+# A Slicer point without a size in its description (module docstring).
+DEFAULT_DIAMETER_MM = 10.0
+MARKUPS_SUFFIX = ".mrk.json"
+_LABEL_ID = re.compile(r"^\s*(?:polyp|p|f)?\s*[-_#:]?\s*(\d+)\s*$", re.IGNORECASE)
+_DIAMETER = re.compile(r"(\d+(?:[.,]\d+)?)\s*(mm|cm)\b", re.IGNORECASE)
 
 
 @dataclasses.dataclass(frozen=True)
 class PolypAnnotation:
-    """A reported polyp: ``center_mm`` (3,) is the centre of its base on the wall."""
+    """A reported polyp: ``center_mm`` (3,) is the centre of its base on the wall (or, from a
+    Slicer point, wherever it was picked on the polyp). ``diameter_given`` is False when the
+    diameter is :data:`DEFAULT_DIAMETER_MM`, not the file's."""
 
     polyp_id: int
     center_mm: np.ndarray
     diameter_mm: float
+    diameter_given: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,7 +76,8 @@ class Annotations:
 
 
 def read_annotations(path: str | Path) -> Annotations:
-    """Read a phantom ``truth.json`` or a CSV ``polyp_id,x,y,z,diameter_mm``.
+    """Read a phantom ``truth.json``, a Slicer point list ``.mrk.json`` or a CSV
+    ``polyp_id,x,y,z,diameter_mm``. A ``.json`` holding a Slicer ``@schema`` is a point list.
 
     Raises:
         InputError: naming the file and the row or field that is wrong.
@@ -57,11 +85,45 @@ def read_annotations(path: str | Path) -> Annotations:
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "annotations file not found")
+    if path.name.lower().endswith(MARKUPS_SUFFIX):
+        return _read_markups(path)
     if path.suffix.lower() == ".json":
         return _read_truth(path)
     if path.suffix.lower() == ".csv":
         return _read_csv(path)
-    raise InputError(path, "annotations must be a .csv (polyp_id,x,y,z,diameter_mm) or a truth.json")
+    raise InputError(path, "annotations must be a .csv (polyp_id,x,y,z,diameter_mm), a Slicer "
+                     f"point list ({MARKUPS_SUFFIX}) or a truth.json")
+
+
+def _read_markups(path: Path) -> Annotations:
+    from colonmatch.io.markups import read_markup_points
+
+    points = read_markup_points(path)
+    ids = [_label_id(p.label) for p in points]
+    if None in ids or len(set(ids)) != len(ids):
+        ids = list(range(1, len(points) + 1))
+    polyps = []
+    for pid, p in zip(ids, points, strict=True):
+        what = f"point {p.label!r}" if p.label else f"point {pid}"
+        diameter = _description_mm(p.description)
+        polyp = _polyp(pid, p.position_lps_mm, DEFAULT_DIAMETER_MM if diameter is None else diameter,
+                       path, what)
+        polyps.append(dataclasses.replace(polyp, diameter_given=diameter is not None))
+    return Annotations(tuple(polyps), (), None, str(path))
+
+
+def _label_id(label: str) -> int | None:
+    m = _LABEL_ID.match(label)
+    return int(m.group(1)) if m else None
+
+
+def _description_mm(description: str) -> float | None:
+    """The first length in ``description`` in mm (``8 mm``, ``1.2 cm``), or None."""
+    m = _DIAMETER.search(description)
+    if m is None:
+        return None
+    value = float(m.group(1).replace(",", "."))
+    return value * 10.0 if m.group(2).lower() == "cm" else value
 
 
 def _vec3(value, path: Path, what: str) -> np.ndarray:
@@ -116,7 +178,9 @@ def _polyp(pid, center, diameter, path: Path, what: str) -> PolypAnnotation:
 
 def _read_truth(path: Path) -> Annotations:
     try:
-        d = json.loads(path.read_text())
+        d = json.loads(path.read_text(encoding="utf-8"))
+        if isinstance(d, dict) and "@schema" in d and "markups" in d:
+            return _read_markups(path)      # a Slicer point list saved as plain .json
         raw_polyps = d["polyps"]
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise InputError(path, f"not valid JSON ({exc})") from None

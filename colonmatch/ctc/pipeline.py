@@ -14,13 +14,13 @@ from colonmatch.ctc.labels import label_patches
 from colonmatch.ctc.patches import farthest_point_centres, geodesic_patches
 from colonmatch.ctc.preview import write_preview
 from colonmatch.ctc.sampling import poisson_disk_samples
-from colonmatch.ctc.segment import segment_lumen
+from colonmatch.ctc.segment import lumen_from_mask, segment_lumen
 from colonmatch.ctc.settings import CTCSettings
 from colonmatch.ctc.store import PatchSet, write_patches
 from colonmatch.ctc.surface import decimate, extract_surface
 from colonmatch.errors import InputError
 from colonmatch.io.atomic import atomic_dir
-from colonmatch.io.ct import CTVolume, check_ct, read_ct
+from colonmatch.io.ct import CTVolume, check_ct, read_ct, read_mask
 
 # Triangle area (mm^2) of the coarse mesh that carries geodesic distances: edges of about
 # 2 mm, fine enough for a patch's rim, 5-10x fewer vertices for Dijkstra than the wall mesh.
@@ -28,6 +28,9 @@ GEODESIC_MM2 = 2.0
 # An annotated polyp farther than this from the wall (beyond its own diameter) is not on this
 # colon: wrong frame (RAS instead of LPS?) or wrong case.
 POLYP_OFF_WALL_MM = 5.0
+# The steps the progress bar counts, in order (the keys of timings_s).
+STEPS = ("read", "segment", "surface", "patches", "write")
+BUILT_IN = "built-in"       # ctc.json's lumen.mask without a user's mask
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,39 +59,83 @@ class CTCResult:
 
 def extract_ctc(ct: str | Path | CTVolume, out_dir: str | Path, *, settings: CTCSettings = CTCSettings(),
                 annotations: str | Path | Annotations | None = None, seed_point_mm=None,
-                overwrite: bool = False) -> CTCResult:
+                overwrite: bool = False, series: str | None = None,
+                lumen_mask: str | Path | np.ndarray | None = None, lumen_label: int | None = None,
+                progress: bool = True) -> CTCResult:
     """Segment the colon of ``ct``, mesh its wall and cut ``settings.n_patches`` patches.
 
     Args:
         ct: a DICOM series folder, a .nii/.nii.gz/.mha/.mhd/.nrrd file, or a CTVolume.
         out_dir: the CTC folder to write; it appears only when everything succeeded.
-        annotations: polyps (CSV or truth.json path, or Annotations) in CT physical mm.
+        annotations: polyps (CSV, Slicer .mrk.json or truth.json path, or Annotations) in CT
+            physical mm.
         seed_point_mm: (3,) a point in the colon's air, when it is not the largest gas volume.
+        series: which series of a DICOM folder holding several (``colonmatch.io.ct.choose_series``).
+        lumen_mask: the colon instead of the built-in air segmentation: a label image on the
+            CT's grid (any CT file type) or a (Z, Y, X) bool array; non-zero is colon, or
+            ``== lumen_label``. The wall is still the half-way HU level around its air
+            (``colonmatch.ctc.segment.lumen_from_mask``).
+        progress: a progress bar over the steps on stderr when it is a terminal (how, not
+            what: not recorded).
 
     Raises:
         InputError: bad input, naming the file and the problem; nothing is written then.
     """
-    timings: dict[str, float] = {}
-    clock = time.perf_counter()
+    import numbers
 
-    def lap(name: str) -> None:
-        nonlocal clock
-        now = time.perf_counter()
-        timings[name] = round(now - clock, 3)
-        clock = now
+    from tqdm import tqdm
 
     settings.check()
+    if lumen_mask is not None and seed_point_mm is not None:
+        raise InputError("--seed-point", "a lumen mask says where the colon is: give --seed-point "
+                         "or --lumen-mask, not both")
+    if lumen_label is not None and (lumen_mask is None or isinstance(lumen_label, bool)
+                                    or not isinstance(lumen_label, numbers.Integral)):
+        raise InputError("--lumen-label", f"must be a whole number and needs --lumen-mask (the label "
+                         f"image it picks from), got {lumen_label!r}")
+    if series is not None and not isinstance(ct, (str, Path)):
+        raise InputError("--series", "picks a DICOM folder's series; the CT was given as a volume")
     source = str(ct) if isinstance(ct, (str, Path)) else "CT volume"
-    inputs = (ct, annotations)          # as given: atomic_dir checks the paths among them
+    mask_name = (BUILT_IN if lumen_mask is None else Path(lumen_mask).name
+                 if isinstance(lumen_mask, (str, Path)) else "array")
+    inputs = (ct, annotations, lumen_mask)      # as given: atomic_dir checks the paths among them
     if isinstance(annotations, (str, Path)):
         annotations = read_annotations(annotations)
-    with atomic_dir(out_dir, overwrite=overwrite, inputs=inputs, command="ctc") as tmp:
-        volume = read_ct(ct) if isinstance(ct, (str, Path)) else check_ct(ct)
+    timings: dict[str, float] = {}
+    clock = time.perf_counter()
+    # On a terminal only (tqdm's disable=None): a bar in a log or a pipe would leave its frames
+    # above the one line a bad input ends with. leave=False clears it on a terminal.
+    with tqdm(total=len(STEPS), desc="ctc", unit="step", disable=None if progress else True,
+              leave=False, mininterval=0, miniters=1) as bar, \
+            atomic_dir(out_dir, overwrite=overwrite, inputs=inputs, command="ctc") as tmp:
+
+        def lap(name: str) -> None:
+            nonlocal clock
+            now = time.perf_counter()
+            timings[name] = round(now - clock, 3)
+            clock = now
+            bar.update()
+            if len(timings) < len(STEPS):
+                bar.set_postfix_str(STEPS[len(timings)])
+
+        bar.set_postfix_str(STEPS[0])
+        volume = read_ct(ct, series=series) if isinstance(ct, (str, Path)) else check_ct(ct)
         if annotations is not None:
             check_in_volume(annotations, volume)
+        if isinstance(lumen_mask, (str, Path)):
+            mask_source = str(lumen_mask)
+            lumen_mask = read_mask(lumen_mask, volume, label=lumen_label)
+        elif lumen_mask is not None:
+            mask_source = "lumen mask"
+            if lumen_label is not None:
+                lumen_mask = np.asarray(lumen_mask) == lumen_label
         lap("read")
-        # Step 1: the lumen, apart from outside air and other gas.
-        lumen = segment_lumen(volume, settings=settings, seed_point_mm=seed_point_mm, source=source)
+        # Step 1: the lumen, apart from outside air and other gas (or the user's mask's air).
+        if lumen_mask is None:
+            lumen = segment_lumen(volume, settings=settings, seed_point_mm=seed_point_mm, source=source)
+        else:
+            lumen = lumen_from_mask(volume, lumen_mask, settings=settings, source=mask_source)
+            del lumen_mask
         lap("segment")
         # Step 2: its wall as a mesh in physical mm, normals into the lumen.
         surface = extract_surface(volume, lumen, settings=settings)
@@ -128,7 +175,8 @@ def extract_ctc(ct: str | Path | CTVolume, out_dir: str | Path, *, settings: CTC
         lap("patches")
         polyps = tuple(PolypPatch(int(p), i, tuple(float(v) for v in polyp_centres[i]), float(wall_dist[i]))
                        for i, p in enumerate(polyp_ids))
-        _write(tmp, mesh, patches, volume, lumen, surface, polyps, source, settings, timings)
+        _write(tmp, mesh, patches, volume, lumen, surface, polyps, source, settings, timings,
+               mask=mask_name, label=lumen_label)
         lap("write")
     return CTCResult(out_dir=Path(out_dir), patches=patches, lumen_volume_ml=lumen.volume_ml,
                      n_triangles=len(F), area_mm2=surface.area_mm2, polyps=polyps, timings_s=timings)
@@ -189,7 +237,7 @@ def _polyp_top(scene, vertices: np.ndarray, vertex_normals: np.ndarray, centre: 
 
 
 def _write(tmp: Path, mesh, patches: PatchSet, volume: CTVolume, lumen, surface, polyps, source: str,
-           settings: CTCSettings, timings: dict) -> None:
+           settings: CTCSettings, timings: dict, *, mask: str, label: int | None) -> None:
     import open3d as o3d
 
     if not o3d.io.write_triangle_mesh(str(tmp / "colon.ply"), mesh, write_ascii=False):
@@ -203,8 +251,11 @@ def _write(tmp: Path, mesh, patches: PatchSet, volume: CTVolume, lumen, surface,
         "settings": dataclasses.asdict(settings),
         "ct": {"shape_xyz": list(volume.shape_xyz), "spacing_xyz": volume.spacing_xyz.tolist(),
                "origin_xyz": volume.origin_xyz.tolist(), "direction": volume.direction.ravel().tolist()},
-        "lumen": {"volume_ml": lumen.volume_ml, "air_hu": lumen.air_hu, "wall_hu": lumen.wall_hu,
-                  "internal_air_components": lumen.n_air_components},
+        # Which lumen: "built-in" (air segmentation) or the mask's file name, never its path.
+        "lumen": {"mask": mask, "label": label,
+                  "volume_ml": lumen.volume_ml, "air_hu": lumen.air_hu, "wall_hu": lumen.wall_hu,
+                  ("internal_air_components" if mask == BUILT_IN else "air_components_in_mask"):
+                      lumen.n_air_components},
         "mesh": {"triangles_marching_cubes": surface.n_triangles_marching_cubes,
                  "triangles": len(mesh.triangles), "vertices": len(mesh.vertices), "area_mm2": surface.area_mm2},
         "patches": {"count": len(patches), "radius_mm": patches.radius_mm,
@@ -214,4 +265,4 @@ def _write(tmp: Path, mesh, patches: PatchSet, volume: CTVolume, lumen, surface,
         "polyps": [dataclasses.asdict(p) for p in polyps],
         "timings_s": timings,
     }
-    (tmp / "ctc.json").write_text(json.dumps(report, indent=2) + "\n")
+    (tmp / "ctc.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")

@@ -5,6 +5,14 @@ is outside the body; this is the body mask, and it lets a colon cut by the first
 slice still count as inside. The colon is the largest remaining air component, or the one
 holding the seed point. Only its bounding box (plus a margin) is kept, so that the later
 stages work on a fraction of a 512 x 512 x 400 scan.
+
+A lumen mask given by the user (:func:`lumen_from_mask`: TotalSegmentator's colon, a label
+drawn in Slicer) replaces the choice of component, not the wall: the lumen is the air inside
+the mask, grown through air by up to ``MASK_GROW_VOXELS`` (a mask drawn a little inside the
+wall still reaches it), and the surface stage meshes the HU at the half-way level around it
+as for the built-in lumen. A mask that covers the wall as well (an organ mask) therefore
+gives the mucosal surface, not the mask's own boundary; the mask's exact position does not
+move the wall.
 """
 
 from __future__ import annotations
@@ -21,6 +29,9 @@ from colonmatch.io.ct import CTVolume
 # Voxels kept around the colon's box: the half-way iso-surface lies about one voxel outside
 # the -800 HU mask at CT blur; three leave room for marching cubes' neighbourhood.
 MARGIN_VOXELS = 3
+# A user's mask's air grows through air by this many voxels: enough for a mask drawn up to two
+# voxels inside the wall, too few to leak far into gas the mask leaves out (the next loop).
+MASK_GROW_VOXELS = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,7 +44,8 @@ class Lumen:
         region_zyx: (Z, Y, X) bool, ``mask_zyx`` dilated by ``MARGIN_VOXELS``: where its wall is.
         volume_ml: lumen volume at the surface level (mask grown by its partial-volume rim).
         air_hu, wall_hu: median HU inside the lumen and in the rim just outside the surface.
-        n_air_components: internal air components found (the colon is one of them).
+        n_air_components: internal air components found (the colon is one of them); with a
+            user's mask, the separate air pieces inside it.
     """
 
     box_zyx: tuple[slice, slice, slice]
@@ -94,16 +106,55 @@ def segment_lumen(ct: CTVolume, *, settings: CTCSettings = CTCSettings(),
     box = _box(ndimage.find_objects(labels, max_label=k)[k - 1], labels.shape)
     mask = labels[box] == k
     del labels
+    return _lumen(ct, box, mask, settings, n_internal)
+
+
+def lumen_from_mask(ct: CTVolume, mask_zyx: np.ndarray, *, settings: CTCSettings = CTCSettings(),
+                    source: str = "lumen mask") -> Lumen:
+    """The lumen as the air inside a user's mask (module docstring); InputError naming ``source``.
+
+    Args:
+        mask_zyx: (Z, Y, X) bool on ``ct``'s grid, True in the colon (lumen, or lumen and wall).
+    """
+    check_hu(ct, source)
+    mask_zyx = np.asarray(mask_zyx, bool)
+    if mask_zyx.shape != ct.hu_zyx.shape:
+        raise InputError(source, f"mask shape (z,y,x) {mask_zyx.shape} is not the CT's {ct.hu_zyx.shape}")
+    air = ct.hu_zyx < settings.air_threshold_hu
+    seed = mask_zyx & air
+    if not seed.any():
+        raise InputError(source, f"no air inside the lumen mask (no voxel below {settings.air_threshold_hu:g} "
+                         "HU where it is set): not a gas-filled colon, or the wrong --lumen-label")
+    grow = MARGIN_VOXELS + MASK_GROW_VOXELS
+    outer = tuple(slice(max(s.start - grow, 0), min(s.stop + grow, n))
+                  for s, n in zip(ndimage.find_objects(seed.view(np.uint8))[0], seed.shape, strict=True))
+    grown = ndimage.binary_dilation(seed[outer], iterations=MASK_GROW_VOXELS, mask=air[outer])
+    del air, seed
+    inner = _box(ndimage.find_objects(grown.view(np.uint8))[0], grown.shape)
+    box = tuple(slice(o.start + i.start, o.start + i.stop) for o, i in zip(outer, inner, strict=True))
+    mask = grown[inner]
+    n_pieces = int(ndimage.label(mask)[1])
+    voxel_ml = float(np.prod(ct.spacing_xyz)) / 1000.0
+    if np.count_nonzero(mask) * voxel_ml < settings.min_lumen_ml:
+        raise InputError(source, f"the lumen mask holds {np.count_nonzero(mask) * voxel_ml:.2f} ml of air "
+                         f"(< {settings.min_lumen_ml:g} ml): not a distended colon")
+    return _lumen(ct, box, mask, settings, n_pieces)
+
+
+def _lumen(ct: CTVolume, box: tuple[slice, slice, slice], mask: np.ndarray, settings: CTCSettings,
+           n_air_components: int) -> Lumen:
+    """The :class:`Lumen` of the air ``mask`` inside ``box``: holes filled, region, volume, HU."""
     mask = _fill_holes(mask)
-    hu_box = hu[box]
+    hu_box = ct.hu_zyx[box]
     rim = ndimage.binary_dilation(mask)
     region = ndimage.binary_dilation(rim, iterations=MARGIN_VOXELS - 1)
     # Partial-volume voxels below the surface level belong to the lumen's volume.
     lumen_voxels = np.count_nonzero(mask | (rim & (hu_box < settings.surface_level_hu)))
     shell = region & ~rim
     wall_hu = float(np.median(hu_box[shell])) if shell.any() else float("nan")
+    voxel_ml = float(np.prod(ct.spacing_xyz)) / 1000.0
     return Lumen(box_zyx=box, mask_zyx=mask, region_zyx=region, volume_ml=lumen_voxels * voxel_ml,
-                 air_hu=float(np.median(hu_box[mask])), wall_hu=wall_hu, n_air_components=n_internal)
+                 air_hu=float(np.median(hu_box[mask])), wall_hu=wall_hu, n_air_components=n_air_components)
 
 
 def _label_at_seed(ct: CTVolume, labels: np.ndarray, seed_mm: np.ndarray, source: str) -> int:

@@ -86,7 +86,7 @@ def write_patches(folder: str | Path, patches: PatchSet) -> None:
         lines.append(f"{i},{c[0]:.4f},{c[1]:.4f},{c[2]:.4f},{n[0]:.6f},{n[1]:.6f},{n[2]:.6f},"
                      f"{patches.offsets[i + 1] - patches.offsets[i]},{arrays['labels'][i]},"
                      f"{arrays['polyp_ids'][i]}")
-    (folder / "patches.csv").write_text("\n".join(lines) + "\n")
+    (folder / "patches.csv").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
 def load_patches(ctc_dir: str | Path) -> PatchSet:

@@ -2,9 +2,13 @@
 
 The iso-surface is taken where the HU field crosses ``surface_level_hu`` (linear interpolation
 along voxel edges: sub-voxel), only inside the lumen's region so that other air (outside,
-lungs, stray gas) leaves no surface. Vertices go from array order (z, y, x) to index order
-(x, y, z), then through the CT's own index-to-physical map (origin + direction @ spacing),
-which is the one map every other stage uses.
+lungs, stray gas) leaves no surface. The region is the built-in lumen's or, with a user's lumen
+mask, the one around the mask's air (``colonmatch.ctc.segment.lumen_from_mask``): in both cases
+the wall is where the CT itself crosses the level, never a mask's voxel boundary, so a mask
+drawn a voxel off, or one that covers the wall too, places the wall where the built-in does.
+Vertices go from array order (z, y, x) to index order (x, y, z), then through the CT's own
+index-to-physical map (origin + direction @ spacing), which is the one map every other stage
+uses.
 """
 
 from __future__ import annotations

@@ -80,7 +80,7 @@ def _check_parents(path: Path) -> None:
 
 
 def _mark(folder: Path, command: str | None) -> None:
-    (folder / MARKER).write_text(f"colonmatch {command}\n" if command else "colonmatch\n")
+    (folder / MARKER).write_text(f"colonmatch {command}\n" if command else "colonmatch\n", encoding="utf-8")
 
 
 @contextlib.contextmanager

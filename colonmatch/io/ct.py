@@ -62,13 +62,128 @@ SPACING_MM = (0.01, 20.0)
 MAX_VOXELS = 2**30
 
 
-def read_ct(path: str | Path) -> CTVolume:
+@dataclasses.dataclass(frozen=True)
+class SeriesInfo:
+    """One DICOM series of a folder, as ``--list-series`` shows it.
+
+    Only these header fields are read (no patient, study or institution field): they say
+    which series is the CT without saying whose it is.
+
+    Attributes:
+        uid: SeriesInstanceUID (0020|000e); "" when the files leave it empty.
+        number: SeriesNumber (0020|0011), or None when absent.
+        description: SeriesDescription (0008|103e), "" when absent.
+        modality: Modality (0008|0060), "" when absent.
+        n_slices: files of the series.
+        size_xy: (columns, rows) of its first slice.
+        files: the slice files, sorted along the slice normal (GDCM's order).
+    """
+
+    uid: str
+    number: int | None
+    description: str
+    modality: str
+    n_slices: int
+    size_xy: tuple[int, int]
+    files: tuple[str, ...] = dataclasses.field(repr=False)
+
+    def describe(self, position: int) -> str:
+        """One line: ``#position``, UID, number, modality, description, slices, size."""
+        number = "-" if self.number is None else str(self.number)
+        return (f"#{position} {self.uid or '(no UID)'} number {number} {self.modality or '?'} "
+                f"\"{self.description}\" {self.n_slices} slices {self.size_xy[0]}x{self.size_xy[1]}")
+
+
+SERIES_HELP = ("pass --series with its SeriesInstanceUID, a unique prefix of it, its SeriesNumber "
+               "(digits) or #K (the K-th series listed)")
+
+
+def list_series(folder: str | Path) -> list[SeriesInfo]:
+    """The DICOM series of ``folder``, ordered by SeriesInstanceUID (``#1`` first).
+
+    Raises:
+        InputError: the folder is missing or holds no DICOM series.
+    """
+    import SimpleITK as sitk
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(folder, "not a DICOM folder" if folder.exists() else "CT not found")
+    reader = sitk.ImageSeriesReader()
+    # GDCM warns on stderr ("No Series were found") before the error below says so.
+    warn = sitk.ProcessObject.GetGlobalWarningDisplay()
+    sitk.ProcessObject.SetGlobalWarningDisplay(False)
+    try:
+        ids = sorted(reader.GetGDCMSeriesIDs(str(folder)))
+        found = []
+        for uid in ids:
+            files = tuple(reader.GetGDCMSeriesFileNames(str(folder), uid))
+            if not files:
+                continue
+            head = _header(files[0])
+            found.append(SeriesInfo(
+                uid=uid, number=_series_number(_tag(head, "0020|0011")),
+                description=_tag(head, "0008|103e"), modality=_tag(head, "0008|0060"),
+                n_slices=len(files), size_xy=tuple(int(v) for v in head.GetSize()[:2]), files=files))
+    except RuntimeError as exc:
+        last = str(exc).strip().splitlines()[-1] if str(exc).strip() else "unreadable"
+        raise InputError(folder, f"cannot read the DICOM series ({last})") from None
+    finally:
+        sitk.ProcessObject.SetGlobalWarningDisplay(warn)
+    if not found:
+        raise InputError(folder, "folder holds no DICOM series")
+    return found
+
+
+def _tag(reader, key: str) -> str:
+    return reader.GetMetaData(key).strip() if reader.HasMetaDataKey(key) else ""
+
+
+def _series_number(text: str) -> int | None:
+    try:
+        return int(text)
+    except ValueError:
+        return None
+
+
+def choose_series(folder: str | Path, series: str | None = None) -> SeriesInfo:
+    """The series of ``folder`` that ``series`` names (see :data:`SERIES_HELP`).
+
+    With one series and no ``series``, that one. With several and no ``series``, or one that
+    names none or several, an InputError listing them all: the supine and prone scans of a
+    CTC have about the same slice count, so taking the largest would pick one at random.
+    """
+    found = list_series(folder)
+    listing = "; ".join(s.describe(k) for k, s in enumerate(found, start=1))
+    if series is None:
+        if len(found) == 1:
+            return found[0]
+        raise InputError(folder, f"holds {len(found)} DICOM series: {listing}. Choose one: "
+                         f"{SERIES_HELP} (colonmatch ctc CT --list-series lists them)")
+    key = series.strip()
+    if key.startswith("#") and key[1:].isdigit():
+        k = int(key[1:])
+        matches = [found[k - 1]] if 1 <= k <= len(found) else []
+    elif key.isdigit():
+        matches = [s for s in found if s.number == int(key)]
+    else:
+        matches = [s for s in found if s.uid == key] or [s for s in found if key and s.uid.startswith(key)]
+    if len(matches) == 1:
+        return matches[0]
+    problem = "names no series" if not matches else f"names {len(matches)} series"
+    raise InputError("--series", f"{series!r} {problem} of {folder}: {listing}; {SERIES_HELP}")
+
+
+def read_ct(path: str | Path, series: str | None = None) -> CTVolume:
     """Read a DICOM series folder or a NIfTI/MHA/MHD/NRRD file into HU, in physical mm.
 
     The whole input is checked before it is used: geometry (spacing within
     :data:`SPACING_MM`, at most :data:`MAX_VOXELS` voxels) from the header before the voxels
     are read, the file's length against what the header describes (SimpleITK zero-fills a
-    truncated NIfTI), and finite HU.
+    truncated NIfTI), evenly spaced DICOM slices, and finite HU.
+
+    Args:
+        series: a DICOM folder's series (:func:`choose_series`): needed when it holds several.
 
     Raises:
         InputError: naming the file and what is wrong with it.
@@ -78,31 +193,27 @@ def read_ct(path: str | Path) -> CTVolume:
     path = Path(path)
     if not path.exists():
         raise InputError(path, "CT not found")
+    if series is not None and not path.is_dir():
+        raise InputError("--series", f"{path} is a single image, not a DICOM folder")
     try:
         if path.is_dir():
+            files = choose_series(path, series).files
+            first = _header(files[0])
+            _check_size(path, (*first.GetSize()[:2], len(files)))
             reader = sitk.ImageSeriesReader()
-            # GDCM warns on stderr ("No Series were found") before the error below says so.
+            reader.SetFileNames(files)
+            # Each slice's header, for its position only (_check_slices); ITK's own warning on
+            # uneven slices goes to stderr, where the error below says it in one line.
+            reader.MetaDataDictionaryArrayUpdateOn()
             warn = sitk.ProcessObject.GetGlobalWarningDisplay()
             sitk.ProcessObject.SetGlobalWarningDisplay(False)
             try:
-                ids = reader.GetGDCMSeriesIDs(str(path))
+                image = reader.Execute()
             finally:
                 sitk.ProcessObject.SetGlobalWarningDisplay(warn)
-            if not ids:
-                raise InputError(path, "folder holds no DICOM series")
-            # The series with most slices is the CT; others are scouts or reformats.
-            files = max((reader.GetGDCMSeriesFileNames(str(path), i) for i in ids), key=len)
-            first = _header(files[0])
-            _check_size(path, (*first.GetSize()[:2], len(files)))
-            reader.SetFileNames(files)
-            image = reader.Execute()
+            _check_slices(path, image, reader)
         elif _is_ct_file(path):
-            info = _header(str(path))
-            if info.GetDimension() != 3 or info.GetNumberOfComponents() != 1:
-                raise InputError(path, f"expected a 3D scalar image, got {info.GetDimension()}D "
-                                 f"with {info.GetNumberOfComponents()} component(s)")
-            _check_size(path, info.GetSize())
-            _check_geometry(path, info.GetSpacing(), info.GetOrigin(), info.GetDirection())
+            _checked_header(path, "scalar image")
             _check_complete(path)
             image = sitk.ReadImage(str(path))
         else:
@@ -122,6 +233,28 @@ def read_ct(path: str | Path) -> CTVolume:
     ), source=path)
 
 
+def _check_slices(folder: Path, image, reader) -> None:
+    """InputError when a slice is not where the image's geometry puts it (missing slices,
+    uneven spacing, a tilted gantry): ITK spreads the slices evenly between the first and
+    the last, so every slice past a gap would sit at the wrong height without a word."""
+    n, dz = image.GetDepth(), image.GetSpacing()[2]
+    for k in range(n):
+        key = "0020|0032"               # ImagePositionPatient: the one tag read per slice
+        if not reader.HasMetaDataKey(k, key):
+            return                      # no positions to check (not a CT series GDCM sorted)
+        try:
+            actual = np.array([float(v) for v in reader.GetMetaData(k, key).split("\\")], float)
+        except ValueError:
+            return
+        if actual.shape != (3,):
+            return
+        expected = np.array(image.TransformIndexToPhysicalPoint((0, 0, k)), float)
+        off = float(np.linalg.norm(actual - expected))
+        if off > 0.1 * dz:
+            raise InputError(folder, f"slices are not evenly spaced: slice {k + 1} of {n} lies {off:.2f} mm "
+                             f"from where the mean spacing of {dz:g} mm puts it (missing slices?)")
+
+
 def check_ct(ct: CTVolume, *, source: str | Path = "CT volume") -> CTVolume:
     """``ct`` itself when its shape, geometry and HU are usable, else InputError naming ``source``."""
     hu = np.asarray(ct.hu_zyx)
@@ -135,6 +268,79 @@ def check_ct(ct: CTVolume, *, source: str | Path = "CT volume") -> CTVolume:
         bad = hu.size - int(np.count_nonzero(np.isfinite(hu)))
         raise InputError(source, f"{bad} voxel(s) NaN or infinite: not Hounsfield units")
     return ct
+
+
+# How far a mask's grid may stray from the CT's and still be the same grid: NIfTI keeps its
+# geometry in float32 (about 1e-7 relative), and converters round differently (dcm2niix,
+# nibabel, ITK); a real mismatch (another scan, a resampled mask) is millimetres or a voxel.
+GRID_TOLERANCE = {"spacing": 1e-3, "origin": 0.01, "direction": 1e-3}   # relative, x spacing, abs
+
+
+def read_mask(path: str | Path, like: CTVolume, *, label: int | None = None) -> np.ndarray:
+    """A label image on ``like``'s grid as a (z, y, x) bool array: non-zero, or ``== label``.
+
+    The grid must be the CT's: the same size, and spacing, origin and direction within
+    :data:`GRID_TOLERANCE` (relative spacing; origin in units of the smallest spacing; direction
+    cosines absolute). Nothing is resampled: a mask on another grid is an error.
+
+    Raises:
+        InputError: naming the file and what is wrong (not found, not an image, another grid,
+            no voxel set, no voxel of ``label``).
+    """
+    import SimpleITK as sitk
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "lumen mask not found" if not path.exists()
+                         else "a lumen mask is one image file, not a folder")
+    if not _is_ct_file(path):
+        raise InputError(path, f"a lumen mask must be one of {', '.join(CT_SUFFIXES)}")
+    try:
+        info = _checked_header(path, "label image")
+        _check_grid(path, info, like)
+        _check_complete(path, "labels")
+        labels = sitk.GetArrayFromImage(sitk.ReadImage(str(path)))
+    except RuntimeError as exc:
+        first = str(exc).strip().splitlines()[-1] if str(exc).strip() else "unreadable"
+        raise InputError(path, f"cannot read the lumen mask ({first})") from None
+    mask = labels != 0 if label is None else labels == label
+    if not mask.any():
+        if label is None:
+            raise InputError(path, "the lumen mask is empty (no non-zero voxel)")
+        present = np.unique(labels)
+        shown = ", ".join(f"{v:g}" for v in present[:20]) + (", ..." if len(present) > 20 else "")
+        raise InputError(path, f"no voxel has label {label} (--lumen-label); labels present: {shown}")
+    return mask
+
+
+def _check_grid(path: Path, info, like: CTVolume) -> None:
+    size = tuple(int(v) for v in info.GetSize())
+    if size != tuple(like.shape_xyz):
+        raise InputError(path, f"not on the CT's grid: size {'x'.join(map(str, size))} voxels, the "
+                         f"CT's {'x'.join(map(str, like.shape_xyz))} (resample the mask onto the CT)")
+    spacing = np.array(info.GetSpacing(), float)
+    if np.any(np.abs(spacing - like.spacing_xyz) > GRID_TOLERANCE["spacing"] * like.spacing_xyz):
+        raise InputError(path, f"not on the CT's grid: spacing {np.round(spacing, 4).tolist()} mm, the "
+                         f"CT's {np.round(like.spacing_xyz, 4).tolist()} mm")
+    origin = np.array(info.GetOrigin(), float)
+    if np.max(np.abs(origin - like.origin_xyz)) > GRID_TOLERANCE["origin"] * like.spacing_xyz.min():
+        raise InputError(path, f"not on the CT's grid: origin {np.round(origin, 3).tolist()} mm, the "
+                         f"CT's {np.round(like.origin_xyz, 3).tolist()} mm")
+    direction = np.array(info.GetDirection(), float).reshape(3, 3)
+    if np.max(np.abs(direction - like.direction)) > GRID_TOLERANCE["direction"]:
+        raise InputError(path, f"not on the CT's grid: direction {np.round(direction, 4).ravel().tolist()}, "
+                         f"the CT's {np.round(like.direction, 4).ravel().tolist()} (another orientation)")
+
+
+def _checked_header(path: Path, what: str):
+    """The header of a 3D one-component image file, its size and geometry checked."""
+    info = _header(str(path))
+    if info.GetDimension() != 3 or info.GetNumberOfComponents() != 1:
+        raise InputError(path, f"expected a 3D {what}, got {info.GetDimension()}D "
+                         f"with {info.GetNumberOfComponents()} component(s)")
+    _check_size(path, info.GetSize())
+    _check_geometry(path, info.GetSpacing(), info.GetOrigin(), info.GetDirection())
+    return info
 
 
 def _header(file: str):
@@ -171,7 +377,7 @@ def _check_geometry(source, spacing, origin, direction) -> None:
                          "do not span space")
 
 
-def _check_complete(path: Path) -> None:
+def _check_complete(path: Path, values: str = "Hounsfield units") -> None:
     """InputError when ``path`` holds fewer bytes than its header describes, or NaN in NIfTI.
 
     SimpleITK zero-fills a truncated NIfTI (a CT cut at half its slices read as 27 % of its
@@ -180,12 +386,12 @@ def _check_complete(path: Path) -> None:
     """
     name = path.name.lower()
     if name.endswith((".nii", ".nii.gz")):
-        _check_nifti(path)
+        _check_nifti(path, values)
     elif name.endswith((".mha", ".mhd")):
         _check_metaio(path)
 
 
-def _check_nifti(path: Path) -> None:
+def _check_nifti(path: Path, values: str) -> None:
     with path.open("rb") as fh:
         gz = fh.read(2) == b"\x1f\x8b"
     bad = 0
@@ -220,7 +426,7 @@ def _check_nifti(path: Path) -> None:
         raise InputError(path, f"truncated: the NIfTI header describes {need} bytes "
                          f"(header and voxels), the {'decompressed ' if gz else ''}file holds {have}")
     if bad:
-        raise InputError(path, f"{bad} voxel(s) NaN or infinite: not Hounsfield units")
+        raise InputError(path, f"{bad} voxel(s) NaN or infinite: not {values}")
 
 
 def _gzip_isize(path: Path) -> int:
@@ -318,8 +524,17 @@ def write_ct(path: str | Path, ct: CTVolume) -> None:
     sitk.WriteImage(to_sitk(ct), str(path), useCompression=True)
 
 
-def write_dicom_series(folder: str | Path, ct: CTVolume, *, series_uid_seed: int = 0) -> None:
-    """Write a CT as an anonymous DICOM series, one file a slice (no real patient fields)."""
+def write_dicom_series(folder: str | Path, ct: CTVolume, *, series_uid_seed: int = 0,
+                       description: str = "colonmatch synthetic phantom",
+                       series_number: int | None = None) -> None:
+    """Write a CT as an anonymous DICOM series, one file a slice (no real patient fields).
+
+    Args:
+        series_uid_seed: makes the study, series and instance UIDs: distinct seeds give
+            distinct series, which may share a folder.
+        description: SeriesDescription (0008|103e).
+        series_number: SeriesNumber (0020|0011); not written when None.
+    """
     import SimpleITK as sitk
 
     folder = Path(folder)
@@ -342,8 +557,10 @@ def write_dicom_series(folder: str | Path, ct: CTVolume, *, series_uid_seed: int
         "0020|0037": "\\".join(f"{v:.9f}" for v in (*direction[0::3], *direction[1::3])),
         "0028|1052": "0",
         "0028|1053": "1",
-        "0008|103e": "colonmatch synthetic phantom",
+        "0008|103e": description,
     }
+    if series_number is not None:
+        tags["0020|0011"] = str(int(series_number))
     for k in range(image.GetDepth()):
         sl = image[:, :, k]
         for tag, value in tags.items():

@@ -188,7 +188,7 @@ def write_crop(folder: str | Path, result: CropResult) -> None:
             "radius": float(result.radius), "camera_distance": float(result.camera_distance),
             "n_points": int(result.n_points), "radius_rule": result.radius_rule,
             "settings": dataclasses.asdict(result.settings)}
-    (folder / META_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+    (folder / META_FILE).write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
 
 
 def load_crop(folder: str | Path) -> CropResult:
@@ -207,7 +207,7 @@ def load_crop(folder: str | Path) -> CropResult:
         if not p.is_file():
             raise InputError(p, "missing: not a crop folder (make one with `colonmatch crop`)")
     try:
-        meta = json.loads(meta_path.read_text())
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
         fixation = np.asarray(meta["fixation_world"], float)
         radius, cam_d = float(meta["radius"]), float(meta["camera_distance"])
         n_points, rule = int(meta["n_points"]), meta["radius_rule"]

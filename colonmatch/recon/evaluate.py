@@ -1,12 +1,157 @@
-"""Accuracy of a reconstruction against ground truth: pose alignment, ATE, wall distance, coverage."""
+"""Accuracy of a reconstruction against ground truth: pose alignment, ATE, wall distance, coverage.
+
+The ATE is the figure papers report through evo (Grupp 2017, https://github.com/MichaelGrupp/evo):
+``evo_ape tum gt.txt est.txt --align --correct_scale``, i.e. the poses associated by nearest
+timestamp (within ``--t_max_diff``, 0.01 s), the estimated camera positions mapped onto the true
+ones by the least-squares similarity (Umeyama 1991, with scale), then the RMSE of the position
+differences (the translation part of the absolute pose error). :func:`ape_tum` and
+:func:`ape_translation` reproduce it (checked against evo 1.38.1 in tests/test_ate_evo.py).
+"""
 
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 
+from colonmatch.errors import InputError
 from colonmatch.transforms import umeyama
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class APEResult:
+    """Absolute pose error, translation part, in the reference's units (evo's statistics).
+
+    Attributes:
+        rmse, mean, median, std, min, max, sse: of the per-pose position errors (std is the
+            population deviation, as numpy and evo compute it).
+        n_pairs: poses compared.
+        S_ref_est: (4, 4) the similarity applied to the estimate (identity: not aligned).
+        scale: its scale (1 without scale correction).
+        ref_indices, est_indices: (n_pairs,) the associated rows of each trajectory.
+        errors: (n_pairs,) the per-pose position errors.
+    """
+
+    rmse: float
+    mean: float
+    median: float
+    std: float
+    min: float
+    max: float
+    sse: float
+    n_pairs: int
+    S_ref_est: np.ndarray
+    scale: float
+    ref_indices: np.ndarray
+    est_indices: np.ndarray
+    errors: np.ndarray
+
+
+def associate_by_time(stamps_ref: np.ndarray, stamps_est: np.ndarray, *,
+                      t_max_diff: float = 0.01,
+                      t_offset_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs of poses by nearest timestamp, exactly as evo's ``nearest_time`` sync.
+
+    evo walks the trajectory with fewer poses (the estimate on a tie) and takes, for each of
+    its stamps, the nearest stamp of the other within ``t_max_diff`` (the earlier one on an
+    exact tie); ``t_offset_s`` is added to the estimate's stamps. A pose of the longer one can
+    be taken twice. Sorted stamps are assumed (read_tum guarantees them).
+
+    Returns:
+        (ref_indices, est_indices), each (K,).
+
+    Raises:
+        InputError: no pair within ``t_max_diff``.
+    """
+    ref = np.asarray(stamps_ref, dtype=np.float64)
+    est = np.asarray(stamps_est, dtype=np.float64) + t_offset_s
+    est_longer = len(est) > len(ref)
+    short, long_ = (ref, est) if est_longer else (est, ref)
+    i_short, i_long = [], []
+    for i, s in enumerate(short):
+        if s < long_[0] - t_max_diff or s > long_[-1] + t_max_diff:
+            continue
+        j = min(int(np.searchsorted(long_, s, side="right")), len(long_) - 1)
+        ub = long_[j] - s
+        lb = s - long_[j - 1] if j > 0 else np.inf
+        if ub <= t_max_diff and ub < lb:
+            best = j
+        elif lb <= t_max_diff and lb <= ub:
+            best = j - 1
+        else:
+            continue
+        i_short.append(i)
+        i_long.append(best)
+    if not i_short:
+        raise InputError("trajectories", f"no matching timestamps within {t_max_diff} s "
+                         f"(time offset {t_offset_s} s)")
+    a, b = np.array(i_short, dtype=np.int64), np.array(i_long, dtype=np.int64)
+    return (a, b) if est_longer else (b, a)
+
+
+def ape_translation(T_ref: np.ndarray, T_est: np.ndarray, *, align: bool = True,
+                    correct_scale: bool = True) -> APEResult:
+    """evo's APE (translation part) of index-matched poses, (N, 4, 4) each (or (N, 3) positions).
+
+    ``align`` / ``correct_scale`` are evo's ``--align`` / ``--correct_scale``: the estimate's
+    positions are mapped by the Umeyama (1991) fit, rigid or similarity, on all poses; scale
+    alone (``correct_scale`` without ``align``) is evo's ``only_scale``.
+
+    Raises:
+        InputError: shapes differ, or every position is the same (nothing to fit). Positions
+            on one line, which evo refuses ("Degenerate covariance rank"), are scored.
+    """
+    p_ref = _positions(T_ref)
+    p_est = _positions(T_est)
+    if p_ref.shape != p_est.shape:
+        raise InputError("trajectories", f"{len(p_est)} estimated poses for {len(p_ref)} true ones")
+    S = np.eye(4)
+    if align or correct_scale:
+        a, b = p_est - p_est.mean(0), p_ref - p_ref.mean(0)
+        d = np.linalg.svd(b.T @ a / len(a), compute_uv=False)
+        # evo also refuses positions on one line (rank 1); their fit leaves only a rotation
+        # about that line free, which moves no position, so the figure is still unique.
+        if np.count_nonzero(d > np.finfo(d.dtype).eps) < 1:
+            raise InputError("trajectories", f"degenerate for the alignment ({len(p_ref)} "
+                             "poses, all at one position): Umeyama alignment is not possible")
+        S = umeyama(p_est, p_ref, with_scale=correct_scale)
+        if not align:       # evo's only_scale: the scale of the fit, no rotation or shift
+            S = np.diag([*(np.cbrt(np.linalg.det(S[:3, :3])),) * 3, 1.0])
+    scale = float(np.cbrt(np.linalg.det(S[:3, :3])))
+    e = np.linalg.norm(p_est @ S[:3, :3].T + S[:3, 3] - p_ref, axis=1)
+    n = len(e)
+    return APEResult(rmse=float(np.sqrt(np.mean(e**2))), mean=float(np.mean(e)),
+                     median=float(np.median(e)), std=float(np.std(e)), min=float(e.min()),
+                     max=float(e.max()), sse=float(np.sum(e**2)), n_pairs=n, S_ref_est=S,
+                     scale=scale, ref_indices=np.arange(n), est_indices=np.arange(n), errors=e)
+
+
+def ape_tum(ref_path: str | Path, est_path: str | Path, *, t_max_diff: float = 0.01,
+            t_offset_s: float = 0.0, align: bool = True, correct_scale: bool = True) -> APEResult:
+    """``evo_ape tum REF EST --align --correct_scale`` on two TUM files, without evo.
+
+    Args:
+        ref_path: the ground truth; its units are the result's.
+        est_path: the estimate.
+        t_max_diff, t_offset_s: evo's ``--t_max_diff`` (0.01 s) and ``--t_offset``.
+    """
+    from colonmatch.io.trajectory import read_tum
+
+    t_ref, T_ref = read_tum(ref_path)
+    t_est, T_est = read_tum(est_path)
+    try:
+        i_ref, i_est = associate_by_time(t_ref, t_est, t_max_diff=t_max_diff,
+                                         t_offset_s=t_offset_s)
+    except InputError as exc:
+        raise InputError(est_path, f"{exc.problem} with {ref_path}") from None
+    r = ape_translation(T_ref[i_ref], T_est[i_est], align=align, correct_scale=correct_scale)
+    return dataclasses.replace(r, ref_indices=i_ref, est_indices=i_est)
+
+
+def _positions(T: np.ndarray) -> np.ndarray:
+    T = np.asarray(T, dtype=np.float64)
+    return T[:, :3, 3] if T.ndim == 3 else T
 
 
 def align_trajectory(T_est: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
@@ -34,11 +179,15 @@ def apply_similarity(S: np.ndarray, T_world_cam: np.ndarray) -> np.ndarray:
 
 
 def absolute_trajectory_error(T_est: np.ndarray, T_gt: np.ndarray) -> tuple[float, float]:
-    """(RMSE of camera centres after similarity alignment, path length of the truth)."""
-    aligned = apply_similarity(align_trajectory(T_est, T_gt), T_est)
-    err = np.linalg.norm(aligned[:, :3, 3] - T_gt[:, :3, 3], axis=1)
+    """(ATE, path length of the truth) of index-matched poses (N, 4, 4), in the truth's units.
+
+    The ATE is evo's (``evo_ape --align --correct_scale``, :func:`ape_translation`): RMSE of
+    the camera centres after the least-squares similarity on the centres alone. (Before
+    issue 15 the fit also used points along each camera's axes; that figure, at least as
+    large, is not the one papers report.)
+    """
     path = float(np.linalg.norm(np.diff(T_gt[:, :3, 3], axis=0), axis=1).sum())
-    return float(np.sqrt(np.mean(err**2))), path
+    return ape_translation(T_gt, T_est).rmse, path
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,7 +252,9 @@ def evaluate_case(case_dir, rec_dir, *, around_mm: float = 15.0) -> dict:
     """Score a reconstruction folder against a phantom case folder (docs/formats.md).
 
     Tracked (scale-free) poses are first aligned to the truth by a similarity on the
-    trajectory (Umeyama); the cloud moves with them.
+    trajectory (:func:`align_trajectory`: camera centres and axes, so that the roll about a
+    straight path is fixed); the cloud moves with them. ``ate_mm`` is evo's figure
+    (:func:`absolute_trajectory_error`).
     """
     from pathlib import Path
 

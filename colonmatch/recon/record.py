@@ -28,6 +28,15 @@ class ReconRecord:
         voxel_size: the fusion's voxel, in the poses' units.
         settings: the resolved ReconSettings (JSON).
         timings_s: stage → seconds.
+        frames: the frames used: ``n``, ``first_index``/``last_index`` in the source,
+            ``first_time_s``/``last_time_s`` (null without a clock), ``scan`` (interlaced |
+            progressive), ``scan_detected``, ``size`` [w, h] processed; empty in old records.
+        mask: the static mask: ``method`` (detected | file | off), ``fraction`` masked,
+            ``border_fraction``, ``overlay_fraction``, ``n_samples``, ``file`` (a recorded
+            path, for ``file``), ``png`` ("mask.png" or null); empty in old records.
+        pose_input: how the poses met the frames: ``how`` (tracked | one per frame |
+            interpolated), ``format`` (tum | colmap), ``metric``, ``max_interp_gap_s``,
+            ``filled_frames``; empty in old records.
     """
 
     source: str
@@ -39,6 +48,9 @@ class ReconRecord:
     voxel_size: float
     settings: dict
     timings_s: dict
+    frames: dict = dataclasses.field(default_factory=dict)
+    mask: dict = dataclasses.field(default_factory=dict)
+    pose_input: dict = dataclasses.field(default_factory=dict)
 
     @property
     def tracked(self) -> bool:
@@ -60,7 +72,7 @@ class ReconRecord:
 def write_recon_record(folder: str | Path, record: ReconRecord) -> None:
     d = dataclasses.asdict(record)
     d["intrinsics"] = record.intrinsics.to_json()
-    (Path(folder) / RECORD_FILE).write_text(json.dumps(d, indent=2, default=str) + "\n")
+    (Path(folder) / RECORD_FILE).write_text(json.dumps(d, indent=2, default=str) + "\n", encoding="utf-8")
 
 
 def load_recon_record(folder: str | Path) -> ReconRecord:
@@ -69,7 +81,7 @@ def load_recon_record(folder: str | Path) -> ReconRecord:
     if not path.is_file():
         raise InputError(path, "missing: not a reconstruction folder (run `colonmatch reconstruct`)")
     try:
-        d = json.loads(path.read_text())
+        d = json.loads(path.read_text(encoding="utf-8"))
         d["intrinsics"] = intrinsics_from_json(d["intrinsics"], source=f"{path} (intrinsics)")
         d["depth_range"] = tuple(float(v) for v in d["depth_range"])
         d["reference_frames"] = tuple(int(v) for v in d["reference_frames"])

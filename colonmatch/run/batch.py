@@ -291,7 +291,7 @@ def _write_log(path: Path, failed: list[dict]) -> None:
     text = "".join(f"{Path(f['case']).name} (poses {f['poses']}): {f['reason']}\n"
                    f"{f['traceback'].rstrip()}\n\n" for f in failed) or "no case failed\n"
     with atomic_path(path) as tmp:
-        tmp.write_text(text)
+        tmp.write_text(text, encoding="utf-8")
 
 
 def _write_table(out_dir: Path, cases, poses, failed: list[dict]) -> Path:

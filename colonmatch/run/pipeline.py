@@ -22,14 +22,23 @@ from colonmatch.run.case import find_case
 
 RUN_METHODS = ("matcher", "cpd", "icp-point", "icp-plane", "gicp")
 POSE_MODES = ("auto", "track", "gt")            # or a TUM file (RunSettings.poses)
-INPUT_NAMES = ("ct", "frames", "intrinsics", "poses", "annotations", "truth")   # run.json
+INPUT_NAMES = ("ct", "frames", "intrinsics", "poses", "annotations", "truth",   # run.json
+               "lumen_mask")
 
 
 @dataclasses.dataclass(frozen=True)
 class RunSettings:
     """Settings of the whole run; each stage keeps its own dataclass."""
 
-    poses: str = "auto"                 # auto | track | gt | path to a TUM file
+    poses: str = "auto"                 # auto | track | gt | path to a TUM file or COLMAP model
+    # How a given trajectory meets the frames (colonmatch.io.poses.PoseSource without its path):
+    # an EM tracker's file in m at its own rate, its sensor behind the tip, its own clock.
+    poses_format: str = "auto"          # auto | tum | colmap
+    poses_units: str = "mm"             # mm | m
+    T_sensor_cam: tuple[tuple[float, ...], ...] | None = None   # hand-eye, 4x4, mm
+    poses_time_offset_s: float = 0.0    # tracker clock - video clock
+    max_pose_gap_s: float = 0.1
+    series: str | None = None           # the DICOM series of a folder holding several
     methods: tuple[str, ...] = RUN_METHODS
     ctc: CTCSettings = CTCSettings()
     recon: ReconSettings = ReconSettings()
@@ -82,10 +91,11 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
     from colonmatch.ctc import extract_ctc
     from colonmatch.ctc.annotations import read_annotations
     from colonmatch.io.paths import recorded_path
+    from colonmatch.io.poses import PoseSource
     from colonmatch.recon import reconstruct
     from colonmatch.recon.crop import crop_to_dir
     from colonmatch.registration.methods import get_method
-    from colonmatch.run.report import write_report
+    from colonmatch.run.report import case_preset, write_report
     from colonmatch.scoring import (
         RunRecord,
         paper_figures,
@@ -95,27 +105,35 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
         write_run_record,
     )
 
-    case = find_case(case_dir, poses=settings.poses)
+    case = find_case(case_dir, poses=settings.poses, series=settings.series)
     for m in settings.methods:       # unknown names fail before any work
         get_method(m)
-    metric = is_metric(settings, poses_given=case.poses is not None)
+    pose_source = None if case.poses is None else PoseSource(
+        case.poses, format=settings.poses_format, units=settings.poses_units,
+        T_sensor_cam=settings.T_sensor_cam, time_offset_s=settings.poses_time_offset_s,
+        max_gap_s=settings.max_pose_gap_s)
     out_dir = Path(out_dir)
     timings: dict[str, float] = {}
     # The files run reads, not the case folder: a result may go inside it (case/result).
-    inputs = (case.ct, case.frames, case.intrinsics, case.poses, case.annotations, case.truth)
+    inputs = (case.ct, case.frames, case.intrinsics, case.poses, case.annotations, case.truth,
+              case.lumen_mask, case.frame_mask)
     with atomic_dir(out_dir, overwrite=overwrite, inputs=inputs, command="run") as tmp:
         # 1. CT colonography: lumen, wall mesh and labelled patches.
         echo(f"[1/5] CTC patches from {case.ct.name}")
         t = time.perf_counter()
-        ctc = extract_ctc(case.ct, tmp / "ctc", settings=settings.ctc, annotations=case.annotations)
+        ctc = extract_ctc(case.ct, tmp / "ctc", settings=settings.ctc, annotations=case.annotations,
+                          series=case.series, lumen_mask=case.lumen_mask)
         timings["ctc"] = time.perf_counter() - t
         echo(f"      {len(ctc.patches)} patches, lumen {ctc.lumen_volume_ml:.0f} ml, {timings['ctc']:.1f} s")
         # 2. OC reconstruction: plane sweep over the video, fused into one cloud.
         pose_note = case.poses.name if case.poses else "tracked from the frames"
         echo(f"[2/5] OC reconstruction of {case.frames.name} (poses: {pose_note})")
         t = time.perf_counter()
-        recon = reconstruct(case.frames, case.intrinsics, tmp / "recon", poses=case.poses,
-                            settings=settings.recon, record_paths=record_paths)
+        recon = reconstruct(case.frames, case.intrinsics, tmp / "recon", poses=pose_source,
+                            mask=case.frame_mask, settings=settings.recon,
+                            record_paths=record_paths)
+        # Given poses are in mm (an EM tracker, ground truth) unless they are COLMAP's.
+        metric = is_metric(settings, poses_given=recon.metric)
         timings["reconstruct"] = time.perf_counter() - t
         echo(f"      {len(recon.cloud.points)} points, {timings['reconstruct']:.1f} s")
         # 3. The OC view around the polyp: the region the sweep fixates, as wide as a CTC
@@ -155,7 +173,8 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
                               cloud_world=np.asarray(recon.cloud.points),
                               T_world_cam=recon.T_world_cam, timings=timings,
                               view_dir=recorded_path(out_dir, out_dir, absolute=record_paths),
-                              case_name=case_name, diameters=diameters)
+                              case_name=case_name, diameters=diameters,
+                              preset=case_preset(case.truth))
         timings["report"] = time.perf_counter() - t
         resolved = json.loads(json.dumps(dataclasses.asdict(settings), default=str))
         if settings.poses not in POSE_MODES:        # a TUM file: named as inputs.poses is

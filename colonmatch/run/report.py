@@ -62,10 +62,28 @@ def _fig5(cloud_pts: np.ndarray, T_world_cam: np.ndarray, path: Path) -> None:
     plt.close(fig)
 
 
+def case_preset(truth_json: str | Path | None) -> str | None:
+    """The phantom preset (``"paper"``, ``"random"``) of a case's truth.json; None without
+    one (a patient's case, or a phantom written before presets were recorded)."""
+    import json
+
+    if truth_json is None or not Path(truth_json).is_file():
+        return None
+    try:
+        preset = json.loads(Path(truth_json).read_text(encoding="utf-8")).get("preset")
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError):
+        return None
+    return preset if isinstance(preset, str) else None
+
+
 def write_report(out: Path, *, table, figures, cloud_world: np.ndarray, T_world_cam: np.ndarray,
                  timings: dict, view_dir: str, case_name: str,
-                 diameters: dict[int, float]) -> Path:
+                 diameters: dict[int, float], preset: str | None = None) -> Path:
     """Write report.md, report.html and figures/ into ``out``; returns the Markdown path.
+
+    With ground truth (the target polyp of ``figures`` is known) the answer table holds the
+    paper's yardsticks (the correct polyp's rank and σ, the wrong polyp's ratio); without it,
+    the answer, its confidence, the margin to the rival answer and what that rival is.
 
     Args:
         table: the :class:`ScoreTable`; figures: its :func:`paper_figures`.
@@ -74,6 +92,8 @@ def write_report(out: Path, *, table, figures, cloud_world: np.ndarray, T_world_
             folder, both as :func:`colonmatch.io.paths.recorded_path` names them from the
             result folder (``.`` and ``../case``, unless absolute paths were asked for).
         diameters: polyp id → diameter in mm, where reported.
+        preset: the phantom preset of the case (:func:`case_preset`); the paper's own
+            figures are quoted only for a ``paper`` phantom, the experiment they describe.
     """
     figs = out / "figures"
     figs.mkdir(exist_ok=True)
@@ -87,29 +107,68 @@ def write_report(out: Path, *, table, figures, cloud_world: np.ndarray, T_world_
     def name(pid):
         return f"{diam[pid]:g} mm polyp (id {pid})" if pid in diam else f"polyp {pid}"
 
+    def patch(i):
+        pid = int(ids[i])
+        return f"patch {i}, {name(pid) if pid >= 0 else table.labels[i]}"
+
     lines = ["# colonmatch report", "", f"Case: `{case_name}`", ""]
     summary = table.summary()
-    lines += ["## Which CTC structure is the OC view?", "",
-              "| method | answer | best patch | label | correct polyp's rank | σ at correct (mm) | "
-              "σ at nearest wrong polyp / σ at correct | time (s) |",
-              "|---|---|---|---|---|---|---|---|"]
+    truth = any(f.correct_patch is not None for f in figures)
+    lines += ["## Which CTC structure is the OC view?", ""]
+    if truth:
+        lines += ["| method | answer | confidence | best patch | label | correct polyp's rank | "
+                  "σ at correct (mm) | σ at nearest wrong polyp / σ at correct | time (s) |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+    else:
+        lines += ["| method | answer | confidence | best patch | σ best (mm) | runner-up | "
+                  "σ runner-up / σ best | time (s) |",
+                  "|---|---|---|---|---|---|---|---|"]
     for m, f in zip(table.methods, figures, strict=True):
-        lines.append(f"| {m.name} | {summary[m.name].verdict.text} | {f.best_patch} | "
-                     f"{f.best_label} | {_fmt(f.correct_rank, 0)} | {_fmt(f.sigma_correct_mm)} | "
-                     f"{_fmt(f.ratio_other_polyp, 2)} | {m.time_s:.1f} |")
+        v = summary[m.name].verdict
+        answer = "no reported polyp in view" if v.polyp_id is None else name(v.polyp_id)
+        conf = "not calibrated" if v.confidence is None else f"{v.confidence:.2f}"
+        if truth:
+            ratio = ("no other polyp" if f.ratio_other_polyp is None
+                     else f"{f.ratio_other_polyp:.2f}")
+            lines.append(f"| {m.name} | {answer} | {conf} | {f.best_patch} | {f.best_label} | "
+                         f"{f.correct_rank} | {f.sigma_correct_mm:.3g} | {ratio} | "
+                         f"{m.time_s:.1f} |")
+            continue
+        # The rival answer's best patch; with no other answer possible (no polyp reported),
+        # the second-best patch of all.
+        rival = v.rival_patch_id if v.rival_patch_id is not None else \
+            summary[m.name].best_patch.runner_up_patch_id
+        runner = ("only one patch", "no margin") if rival is None else (
+            patch(rival), f"{m.sigma[rival] / m.sigma[v.patch_id]:.2f}")
+        lines.append(f"| {m.name} | {answer} | {conf} | {patch(v.patch_id)} | "
+                     f"{m.sigma[v.patch_id]:.3g} | {runner[0]} | {runner[1]} | "
+                     f"{m.time_s:.1f} |")
     lines += ["", "The answer is the reported polyp whose patch fits best of all patches, or "
               "\"no reported polyp in view\" when a fold or wall patch fits better than every "
               "polyp; its confidence is calibrated on the benchmark suite (docs/formats.md)."]
-    lines += ["", "## Table 1 of the paper: σ at each CTC polyp for the OC reconstruction", ""]
+    if not truth:
+        lines += ["", "No ground truth for this case: the runner-up is the best patch that "
+                  "would give another answer (the best polyp patch when the answer is \"no "
+                  "reported polyp\", else the best patch of anything else), and σ runner-up / "
+                  "σ best is the margin the answer holds over it."]
     pids = sorted(polyp_patches)
-    lines += ["| method | " + " | ".join(f"σ {name(p)}" for p in pids) + " | "
-              + " | ".join(f"normalised {name(p)}" for p in pids) + " |",
-              "|---|" + "---|" * (2 * len(pids))]
-    for f in figures:
-        lines.append(f"| {f.method} | " + " | ".join(_fmt(f.polyp_sigma_mm[p]) for p in pids) + " | "
-                     + " | ".join(_fmt(f.polyp_ratio[p], 2) for p in pids) + " |")
-    lines += ["", "The paper (rigid CPD, printed phantom): σ at the wrong polyp is 3.9 × σ at the "
-              "correct one, and the correct polyp is the global minimum over 370 structures.", ""]
+    if pids:
+        lines += ["", "## Table 1 of the paper: σ at each CTC polyp for the OC reconstruction",
+                  ""]
+        norm = pids if truth else []       # σ / σ at the correct polyp needs the truth
+        lines += [_row(["method", *(f"σ {name(p)}" for p in pids),
+                        *(f"normalised {name(p)}" for p in norm)]),
+                  "|---|" + "---|" * (len(pids) + len(norm))]
+        lines += [_row([f.method, *(f"{f.polyp_sigma_mm[p]:.3g}" for p in pids),
+                        *(f"{f.polyp_ratio[p]:.2f}" for p in norm)]) for f in figures]
+    else:
+        lines += ["", "No polyp is reported in the CTC annotations: the answer is where on the "
+                  "colon the OC view lies, not which polyp it shows."]
+    if preset == "paper":
+        lines += ["", "The paper (rigid CPD, printed phantom): σ at the wrong polyp is 3.9 × σ "
+                  "at the correct one, and the correct polyp is the global minimum over 370 "
+                  "structures."]
+    lines += [""]
     lines += ["## Top 5 patches per method", ""]
     for m in table.methods:
         order = m.top(5)
@@ -125,13 +184,13 @@ def write_report(out: Path, *, table, figures, cloud_world: np.ndarray, T_world_
         lines += ["In the folder of this report:", ""]
     lines += [f"    colonmatch view {view_dir}", ""]
     md = out / "report.md"
-    md.write_text("\n".join(lines) + "\n")
-    (out / "report.html").write_text(_to_html(lines))
+    md.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    (out / "report.html").write_text(_to_html(lines), encoding="utf-8")
     return md
 
 
-def _fmt(v, nd: int = 3) -> str:
-    return "–" if v is None else f"{v:.{nd}g}" if nd == 3 else f"{v:.{nd}f}"
+def _row(cells) -> str:
+    return "| " + " | ".join(cells) + " |"
 
 
 def _to_html(lines: list[str]) -> str:

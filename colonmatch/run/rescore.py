@@ -50,6 +50,7 @@ def rescore_result(result_dir: str | Path, methods: Sequence[str], *,
         write_run_record,
         write_score_dir,
     )
+    from colonmatch.scoring.exports import write_exports
     from colonmatch.scoring.score import score_files
 
     res = Path(result_dir)
@@ -75,6 +76,7 @@ def rescore_result(result_dir: str | Path, methods: Sequence[str], *,
     with atomic_dir(res / "score", overwrite=True, inputs=(res / "crop" / "cloud.ply", res / "ctc"),
                     command="score") as tmp:
         write_score_dir(tmp, table)
+        write_exports(tmp, table, cloud_path=res / "crop" / "cloud.ply", ctc_dir=res / "ctc")
     write_paper_figures(res, paper_figures(table, target_polyp(truth)))
     timings = {**run.timings_s, **{f"score:{m.name}": m.time_s for m in new.methods}}
     rescored = {**run.rescored, **{m: method_fingerprint(settings, m, run.metric) for m in todo}}

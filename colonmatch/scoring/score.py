@@ -176,8 +176,10 @@ def score_to_dir(cloud_path: str | Path, ctc_dir: str | Path, out_dir: str | Pat
                  methods: Sequence[str] = DEFAULT_METHODS, cameras: str | Path | None = None,
                  overwrite: bool = False,
                  settings: ScoreSettings = ScoreSettings()) -> ScoreTable:
-    """`colonmatch score`: read the cloud and the CTC folder, score, write ``out_dir``."""
+    """`colonmatch score`: read the cloud and the CTC folder, score, write ``out_dir``
+    (the σ table, and ``slicer/``: :func:`colonmatch.scoring.exports.write_exports`)."""
     from colonmatch.io.atomic import atomic_dir, check_output
+    from colonmatch.scoring.exports import write_exports
 
     out_dir = Path(out_dir)
     for m in methods:
@@ -188,6 +190,7 @@ def score_to_dir(cloud_path: str | Path, ctc_dir: str | Path, out_dir: str | Pat
                         settings=settings)
     with atomic_dir(out_dir, overwrite=overwrite, inputs=inputs, command="score") as tmp:
         write_score_dir(tmp, table)
+        write_exports(tmp, table, cloud_path=cloud_path, ctc_dir=ctc_dir)
     return table
 
 

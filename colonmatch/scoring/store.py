@@ -126,7 +126,7 @@ def write_score_dir(folder: str | Path, table: ScoreTable) -> None:
                         **{m.name: m.T_ct_oc for m in table.methods if m.T_ct_oc is not None})
     summary = {"methods": {name: dataclasses.asdict(s) for name, s in table.summary().items()},
                "settings": table.settings}
-    (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
 
 
 def load_score_dir(folder: str | Path, *, n_patches: int | None = None,
@@ -338,7 +338,7 @@ def _write_json(path: Path, obj) -> None:
     from colonmatch.io.atomic import atomic_path
 
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(obj, indent=2, default=str) + "\n")
+        tmp.write_text(json.dumps(obj, indent=2, default=str) + "\n", encoding="utf-8")
 
 
 def _int_keys(d: dict) -> dict:
@@ -347,7 +347,7 @@ def _int_keys(d: dict) -> dict:
 
 def _read_json(path: Path):
     try:
-        return json.loads(path.read_text())
+        return json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise InputError(path, "missing") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:

@@ -65,7 +65,7 @@ def make_phantom(out_dir: str | Path, *, seed: int = 0, preset: str = "paper", o
         write_intrinsics(tmp / "intrinsics.json", K)
         visible = _write_video(tmp, colon, mesh, settings, K, bar)
         _write_truth(tmp, colon, settings, K, visible, ct_truth)
-        (tmp / "phantom.json").write_text(json.dumps(dataclasses.asdict(settings), indent=2) + "\n")
+        (tmp / "phantom.json").write_text(json.dumps(dataclasses.asdict(settings), indent=2) + "\n", encoding="utf-8")
         bar.close()
     out_dir = Path(out_dir)
     size = sum(p.stat().st_size for p in out_dir.rglob("*") if p.is_file())
@@ -225,4 +225,4 @@ def _write_truth(tmp: Path, colon: Colon, settings: PhantomSettings, K: Intrinsi
                "gas_pocket_radius_mm": ct.gas_pocket_radius_mm},
         "centerline_mm": cl1.round(4).tolist(),
     }
-    (tmp / "truth.json").write_text(json.dumps(truth, indent=1) + "\n")
+    (tmp / "truth.json").write_text(json.dumps(truth, indent=1) + "\n", encoding="utf-8")

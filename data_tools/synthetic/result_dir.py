@@ -102,7 +102,7 @@ def make_result_dir(out: str | Path, *, n_patches: int = 40, n_theta: int = 64, 
     truth = {"polyps": [{"id": pid, "diameter_mm": d, "base_center": centers[polyp_patches[pid]].tolist()}
                         for pid, d in ((1, 15.0), (2, 8.0))],
              "target_polyp_id": 1}
-    (out / "truth.json").write_text(json.dumps(truth))
+    (out / "truth.json").write_text(json.dumps(truth), encoding="utf-8")
     return SyntheticResult(out, len(V), n_patches, polyp_patches, best)
 
 
@@ -155,7 +155,7 @@ def _write_patches(ctc: Path, centers, normals, labels, polyp_ids, rng) -> None:
     for k, (c, n) in enumerate(zip(centers, normals, strict=True)):
         lines.append(f"{k},{c[0]:.4f},{c[1]:.4f},{c[2]:.4f},{n[0]:.6f},{n[1]:.6f},{n[2]:.6f},30,"
                      f"{labels[k]},{polyp_ids[k]}")
-    (ctc / "patches.csv").write_text("\n".join(lines) + "\n")
+    (ctc / "patches.csv").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
 def _write_scores(score: Path, methods, centers, labels, polyp_ids, transforms) -> None:
