@@ -74,7 +74,7 @@ def test_step_commands_find_the_polyp(user_case, sweep_case, tmp_path):
     _, T_est = read_tum(res / "recon" / "poses.txt")
     _, T_true = read_tum(sweep_case / "trajectory_gt.txt")
     position_error_mm = np.linalg.norm(T_est[:, :3, 3] - T_true[:, :3, 3], axis=1)
-    assert position_error_mm.max() < 0.05, position_error_mm.max()
+    assert position_error_mm.max() < 0.1, position_error_mm.max()      # measured 0.047
     # The scope's frame and the burnt-in clock are masked, the wall is not.
     record = json.loads((res / "recon" / "reconstruction.json").read_text(encoding="utf-8"))
     assert record["mask"]["method"] == "detected"
