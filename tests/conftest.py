@@ -32,6 +32,22 @@ def sweep_case(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="module")
+def browser():
+    """Headless Debian chromium through playwright (tests marked ``browser``). Module-scoped:
+    playwright's sync API holds an asyncio loop on this thread while it runs, which would
+    break the tests after it that run their own (``asyncio.run``)."""
+    from pathlib import Path
+
+    from viewer.screenshot import CHROMIUM, headless_chromium
+
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"{CHROMIUM} not installed (apt-get install chromium; `make test` does it)")
+    pytest.importorskip("playwright.sync_api")
+    with headless_chromium() as b:
+        yield b
+
+
 # Property tests draw the same examples on every run, so CI is deterministic.
 from hypothesis import settings as _hyp_settings  # noqa: E402
 

@@ -10,15 +10,12 @@ from __future__ import annotations
 import os
 import shutil
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from viewer.screenshot import (
-    CHROMIUM,
     VIEWPORT,
-    headless_chromium,
     heatmap_visible,
     save_page,
     scene_pixels,
@@ -26,15 +23,6 @@ from viewer.screenshot import (
 )
 
 pytestmark = pytest.mark.browser
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if not Path(CHROMIUM).exists():
-        pytest.skip(f"{CHROMIUM} not installed (apt-get install chromium; `make test` does it)")
-    pytest.importorskip("playwright.sync_api")
-    with headless_chromium() as b:
-        yield b
 
 
 def cloud_pixels(img: np.ndarray) -> int:

@@ -201,3 +201,16 @@ def _checked(policy: AccessPolicy, inner):
         return None if inner is None else inner(connection, request)
 
     return process_request
+
+
+def wait_until_interrupted(stop) -> None:
+    """Serve until Ctrl-C, then call ``stop()`` (however the wait ends)."""
+    import contextlib
+    import time
+
+    try:
+        with contextlib.suppress(KeyboardInterrupt):
+            while True:
+                time.sleep(1.0)
+    finally:
+        stop()

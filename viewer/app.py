@@ -9,7 +9,6 @@ and one GUI state (viser broadcasts both); "fly to" moves only the camera of the
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import threading
 import time
@@ -18,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from viewer.access import AccessPolicy, guarded_server, page_url
+from viewer.access import AccessPolicy, guarded_server, page_url, wait_until_interrupted
+from viewer.batch import BatchBrowser, is_batch_dir, load_batch
 from viewer.cameras import OcCameras
 from viewer.colors import ColorScale, default_range, patch_interpolation
 from viewer.data import MethodScores, ResultData, load_result
@@ -58,7 +58,10 @@ class ViewerApp:
                                 on_mesh_click=lambda ev: self._on_mesh_click(ev))
         self.cameras = OcCameras(server, data, settings, lock=self._lock)
         self.picker = MeshPicker(data.vertices, data.faces, data.centers_mm)
-        self.gui = ControlPanel(server.gui, data, settings, first, self.selected, self.scale)
+        self.scope = self.ct = None
+        self.panel_notes: list[str] = []    # why a checking panel is missing (shown in Notes)
+        self.gui = ControlPanel(server.gui, data, settings, first, self.selected, self.scale,
+                                extra_panels=self._add_inspect_panels)
         self._subscribe()
         # The handles tests/test_viewer_logic.py drives, under the names they had before the split.
         g = self.gui
@@ -66,6 +69,11 @@ class ViewerApp:
         self._info, self._rows, self._chart, self._table = g.info, g.rows, g.chart, g.table
         self._frustums, self._frames_drawn = self.cameras.handles, self.cameras.frames_drawn
         self.refresh()
+        # The reviewer's verdict on the answer, saved to review.json (viewer.review).
+        from viewer.review import ReviewPanel, review_summary
+
+        self.review = ReviewPanel(server.gui, data.root, review_summary(data.root, data.summary),
+                                  method=self.method)
 
     # ----- public API (what the GUI handlers call; tests drive them too) -----
 
@@ -138,22 +146,28 @@ class ViewerApp:
             client.camera.look_at = target
         return pos, target
 
+    def fly_to_scope(self, client) -> None:
+        """Put ``client``'s camera where the registration puts the scope for the chosen frame."""
+        if self.scope is not None:
+            self.scope.fly_to(client)
+
     def export_html(self) -> str:
         """A standalone HTML page of the current scene (no server needed to open it)."""
         return self.server.get_scene_serializer().as_html()   # serialize() unregisters it
 
-    def stop(self) -> None:
+    def stop_threads(self) -> None:
+        """Stop this view's own threads (frame decoding, flicker), not the server."""
         self.cameras.stop()
+        if self.scope is not None:
+            self.scope.stop()
+
+    def stop(self) -> None:
+        self.stop_threads()
         self.server.stop()
 
     def wait(self) -> None:
         """Serve until interrupted (Ctrl-C), then stop the server."""
-        try:
-            with contextlib.suppress(KeyboardInterrupt):
-                while True:
-                    time.sleep(1.0)
-        finally:
-            self.stop()
+        wait_until_interrupted(self.stop)
 
     def refresh(self) -> None:
         """Redraw everything that depends on the method, scale and selection."""
@@ -186,16 +200,127 @@ class ViewerApp:
             "scores.csv", d.scores_csv.read_bytes(), save_immediately=True))
         g.export.on_click(lambda ev: ev.client is not None and ev.client.send_file_download(
             "colonmatch_scene.html", self.export_html().encode(), save_immediately=True))
+        g.export_png.on_click(lambda ev: ev.client is not None and self._send_view_png(ev.client))
+        g.on_change(g.compare, self._update_heatmap)
+        g.on_change(g.residual_colours, self._update_selection)
+        if self.scope is not None:
+            s = self.scope
+            for h in (s.frame, s.sigma_colours):
+                g.on_change(h, self._update_scope)
+            for h in (s.mode, s.alpha):
+                g.on_change(h, s.show)
+            s.fly.on_click(lambda ev: ev.client is not None and self.fly_to_scope(ev.client))
+            s.download.on_click(lambda ev: ev.client is not None and self._send_scope_png(ev.client))
+        if self.ct is not None:
+            g.on_change(self.ct.window, self._update_ct)
 
     def _update_heatmap(self) -> None:
-        self.scene.show_heatmap(self.vertex_colors())
-        self.gui.show_legend(self.scores, self.scale)
+        other = self.gui.compare.value
+        if other == "none" or other == self.method:
+            self.scene.show_heatmap(self.vertex_colors())
+            self.gui.show_legend(self.scores, self.scale)
+            return
+        from viewer.residuals import difference_scale, sigma_difference
+
+        diff = sigma_difference(self.scores.sigma, self.data.method(other).sigma)
+        scale = difference_scale(diff, names=(self.method, other))
+        self.scene.show_heatmap(scale.rgb(self.interp(diff)))
+        self.gui.legend.content = scale.legend_html()
 
     def _update_selection(self) -> None:
         m, k = self.scores, self.selected
+        colour_by = None
+        if self.gui.residual_colours.value:
+            from viewer.residuals import ResidualScale
+
+            colour_by = lambda p: ResidualScale().rgb(self._surface_distance(p))  # noqa: E731
         self.scene.show_selection(k, m.T_ct_oc[k] if m.T_ct_oc is not None else None,
-                                  show_cloud=self.gui.show_cloud.value)
+                                  show_cloud=self.gui.show_cloud.value, colour_by=colour_by)
         self.gui.show_selection(m, k)
+        self._update_scope()
+        self._update_ct()
+
+    # ----- the panels that check the selected match against the CT -----
+
+    def _add_inspect_panels(self, gui) -> None:
+        """The scope-vs-CT and CT-slice folders, when the result has what they need."""
+        from colonmatch.errors import InputError
+        from viewer.endoscopy import FrameReader, VirtualEndoscope, load_sweep
+        from viewer.inspect_panels import CTPanel, ScopePanel
+        from viewer.slices import WINDOWS, CTSlices, read_result_ct
+
+        d = self.data
+        try:
+            sweep = load_sweep(d)
+        except InputError as exc:
+            self.panel_notes.append(f"no scope-vs-CT view: {exc.problem}")
+        else:
+            self.panel_notes.extend(sweep.notes)
+            frames = FrameReader(sweep) if sweep.source is not None else None
+            self.scope = ScopePanel(gui, sweep, VirtualEndoscope(d.vertices, d.faces,
+                                                                 d.vertex_normals), frames)
+        notes: list[str] = []
+        ct = read_result_ct(d.root, notes=notes)
+        self.panel_notes.extend(notes)
+        if ct is not None:
+            self.ct = CTPanel(gui, CTSlices(ct), tuple(WINDOWS))
+        if self.panel_notes:
+            from viewer.panels import plain_markdown
+
+            with gui.add_folder("Not shown", expand_by_default=False):
+                gui.add_markdown("\n".join(f"- {plain_markdown(n)}" for n in self.panel_notes))
+
+    def _surface_distance(self, points_ct: np.ndarray) -> np.ndarray:
+        if getattr(self, "_distance", None) is None:
+            from viewer.residuals import SurfaceDistance
+
+            self._distance = SurfaceDistance(self.data.vertices, self.data.faces)
+        return self._distance(points_ct)
+
+    def _update_scope(self) -> None:
+        if self.scope is None:
+            return
+        m, k = self.scores, self.selected
+        self.scope.update(m.T_ct_oc[k] if m.T_ct_oc is not None else None, self.vertex_colors())
+
+    def _update_ct(self) -> None:
+        if self.ct is None:
+            return
+        m, k, d = self.scores, self.selected, self.data
+        points = colours = None
+        if d.cloud_oc is not None and m.T_ct_oc is not None:
+            from colonmatch.transforms import apply_T
+            from viewer.residuals import ResidualScale
+
+            points = apply_T(m.T_ct_oc[k], d.cloud_oc)
+            colours = ResidualScale().rgb(self._surface_distance(points))
+        self.ct.update(d.centers_mm[k], patch_points_mm=self._patch_points(k),
+                       oc_points_mm=points, oc_colors=colours)
+
+    def _patch_points(self, k: int) -> np.ndarray | None:
+        if getattr(self, "_patches", None) is None:
+            from colonmatch.ctc import load_patches
+            from viewer.data import find_result
+
+            try:
+                self._patches = load_patches(find_result(self.data.root).ctc)
+            except Exception:            # the outline is a help, not a requirement
+                self._patches = False
+        return self._patches.points(k) if self._patches else None
+
+    def _send_scope_png(self, client) -> None:
+        png = self.scope.side_by_side_png() if self.scope is not None else None
+        if png is not None:
+            client.send_file_download(f"scope_ct_patch{self.selected}_frame"
+                                      f"{int(self.scope.frame.value)}.png", png,
+                                      save_immediately=True)
+
+    def _send_view_png(self, client) -> None:
+        from viewer.inspect_panels import png_bytes
+
+        img = client.get_render(height=720, width=1280, transport_format="png")
+        client.send_file_download("colonmatch_view.png", png_bytes(np.asarray(img)[..., :3]),
+                                  save_immediately=True)
 
     def _update_frustums(self) -> None:
         """The OC cameras through the winning transform (Fig. 5), if there is one and they are on."""
@@ -218,14 +343,15 @@ class ViewerApp:
 
 def serve(result_dir: str | Path, *, host: str = "127.0.0.1", port: int = 8080, block: bool = True,
           settings: ViewSettings = ViewSettings(), allow_origins: Sequence[str] = (),
-          token: str | None = None) -> ViewerApp:
-    """Load ``result_dir`` and serve the viewer.
+          token: str | None = None) -> ViewerApp | BatchBrowser:
+    """Load ``result_dir`` and serve the viewer; a batch folder is served as a ``BatchBrowser``.
 
     Only pages from the viewer's own address (and ``allow_origins``) may open its WebSocket,
     and with a ``token`` only a WebSocket URL that carries it (``viewer.access``).
 
     Args:
-        result_dir: a result folder (ctc/, score/, recon/) or its score folder.
+        result_dir: a result folder (ctc/, score/, recon/) or its score folder; or a batch
+            folder (``results.csv``, ``cases/``: ``viewer.batch``), its cases one at a time.
         host: interface to listen on; 127.0.0.1 keeps it on this machine.
         port: TCP port; 0 picks a free one; a taken port moves to the next free one.
         block: serve until interrupted (Ctrl-C), then stop.
@@ -237,17 +363,23 @@ def serve(result_dir: str | Path, *, host: str = "127.0.0.1", port: int = 8080, 
     """
     t0 = time.perf_counter()
     policy = AccessPolicy.make(host, allow_origins, token)
-    data = load_result(result_dir)
+    # Everything is read and checked before a server starts.
+    batch = load_batch(result_dir) if is_batch_dir(result_dir) else None
+    data = None if batch is not None else load_result(result_dir)
     server = guarded_server(policy, host=host, port=port if port else _free_port(host), verbose=False)
     try:
-        app = ViewerApp(data, server, settings=settings, token=token)
+        if batch is not None:
+            shown = BatchBrowser(server, batch, lambda d: ViewerApp(
+                load_result(d), server, settings=settings, token=token), token=token)
+        else:
+            shown = ViewerApp(data, server, settings=settings, token=token)
     except Exception:
         server.stop()
         raise
-    app.open_time_s = time.perf_counter() - t0
+    shown.open_time_s = time.perf_counter() - t0
     if block:
-        app.wait()
-    return app
+        shown.wait()
+    return shown
 
 
 def _free_port(host: str) -> int:

@@ -182,7 +182,7 @@ def load_result(root: str | Path) -> ResultData:
     paths = find_result(root)
     notes: list[str] = []
     readable = Readable((paths.result_dir.resolve(),))
-    case = _case_dir(paths, notes)
+    case = case_dir(paths, notes)
     if case is not None:
         readable = Readable(readable.roots + (case,))
     for name in ("scores.csv", "transforms.npz", "summary.json"):
@@ -370,7 +370,7 @@ def _find_frames(paths: ResultPaths, n: int, source: Path | None, case: Path | N
     return ()
 
 
-def _case_dir(paths: ResultPaths, notes: list[str]) -> Path | None:
+def case_dir(paths: ResultPaths, notes: list[str]) -> Path | None:
     """The case folder ``run.json`` records, resolved, when it is one (``find_case`` says);
     else None, with a note. A relative record is taken from the result folder."""
     from colonmatch.run.case import find_case

@@ -33,10 +33,12 @@ class ControlPanel:
         m: the method shown first.
         k: the patch selected first.
         scale: the colour scale shown first.
+        extra_panels: called with ``gui`` after the "Selected patch" folder, to add the
+            panels that check the selected match (``viewer.inspect_panels``) beside it.
     """
 
     def __init__(self, gui, data: ResultData, settings: ViewSettings, m: MethodScores, k: int,
-                 scale: ColorScale):
+                 scale: ColorScale, *, extra_panels: Callable | None = None):
         self.data = data
         self._syncing = False
         gui.configure_theme(control_width="large")
@@ -48,6 +50,9 @@ class ControlPanel:
             self.log = gui.add_checkbox("Log σ", initial_value=False)
             self.range = gui.add_multi_slider("σ range (mm)", *slider_limits(m.sigma),
                                               initial_value=(scale.vmin, scale.vmax))
+            self.compare = gui.add_dropdown("Compare with", ("none", *data.method_names),
+                                            initial_value="none",
+                                            hint="Colour by log(σ of this method / σ of that one)")
             self.legend = gui.add_html(scale.legend_html(_legend_title(m)))
         with gui.add_folder("Selected patch"):
             self.info = gui.add_markdown(selection_markdown(data, m, k))
@@ -57,6 +62,11 @@ class ControlPanel:
             self.show_cameras = gui.add_checkbox("OC cameras on the match (Fig. 5)", initial_value=True,
                                                  disabled=data.camera is None)
             self.show_markers = gui.add_checkbox("Patch markers", initial_value=True)
+            self.residual_colours = gui.add_checkbox(
+                "Colour the OC cloud by its distance to the wall", initial_value=False,
+                disabled=data.cloud_oc is None)
+        if extra_panels is not None:
+            extra_panels(gui)
         with gui.add_folder("Ranked list"):
             self.rows = [gui.add_button(f"#{i + 1}") for i in range(min(settings.top_k, len(data.centers_mm)))]
         with gui.add_folder("σ over all patches (Fig. 6)"):
@@ -66,6 +76,7 @@ class ControlPanel:
         with gui.add_folder("Export"):
             self.download = gui.add_button("Download scores.csv")
             self.export = gui.add_button("Export scene as HTML")
+            self.export_png = gui.add_button("Download the 3-D view (PNG)")
         if data.notes:
             with gui.add_folder("Notes", expand_by_default=False):
                 gui.add_markdown("\n".join(f"- {plain_markdown(n)}" for n in data.notes))

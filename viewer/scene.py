@@ -90,10 +90,13 @@ class ColonScene:
         self._best.position = d.centers_mm[best] + d.normals[best] * self.settings.marker_radius_mm
         self._best_label.text = f"best match ({m.name}): patch {best}, σ {m.sigma[best]:.3g} mm"
 
-    def show_selection(self, k: int, T_ct_oc: np.ndarray | None, *, show_cloud: bool) -> None:
+    def show_selection(self, k: int, T_ct_oc: np.ndarray | None, *, show_cloud: bool,
+                       colour_by: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         """Ring patch ``k``; put the OC cloud on it through ``T_ct_oc`` (4×4), if given and wanted.
 
-        Without a transform (no transforms.npz) the cloud stays where it was.
+        ``colour_by`` maps the registered points (M, 3) to (M, 3) uint8 colours (the residual
+        scale); None keeps the cloud's own colours. Without a transform (no transforms.npz)
+        the cloud stays where it was.
         """
         d = self.data
         self._sel.position = d.centers_mm[k]
@@ -101,9 +104,14 @@ class ColonScene:
             return
         if d.cloud_oc is not None and show_cloud:
             n = self.settings.max_cloud_points
-            pts = _subsample(d.cloud_oc, n)
-            col = _subsample(d.cloud_colors, n) if d.cloud_colors is not None else np.array(CLOUD_RGB, np.uint8)
-            self.server.scene.add_point_cloud("/oc/cloud", apply_T(T_ct_oc, pts).astype(np.float32), col,
+            pts = apply_T(T_ct_oc, _subsample(d.cloud_oc, n))
+            if colour_by is not None:
+                col = colour_by(pts)
+            elif d.cloud_colors is not None:
+                col = _subsample(d.cloud_colors, n)
+            else:
+                col = np.array(CLOUD_RGB, np.uint8)
+            self.server.scene.add_point_cloud("/oc/cloud", pts.astype(np.float32), col,
                                               point_size=0.15, precision="float32", point_shape="circle")
         else:
             self.server.scene.remove_by_name("/oc/cloud")

@@ -1,4 +1,4 @@
-"""`colonmatch view DIR`: the σ heatmap of a result folder in the browser (the viser viewer)."""
+"""`colonmatch view DIR`: the σ heatmap of a result (or batch) folder in the browser (viser)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ from colonmatch.cli import app
 
 @app.command("view")
 def view(
-    result: Path = typer.Argument(..., help="Result folder (ctc/, score/, recon/) or its score/ folder."),
+    result: Path = typer.Argument(..., help="Result folder (ctc/, score/, recon/) or its score/ "
+                                  "folder, or a batch folder (results.csv, cases/)."),
     host: str = typer.Option("127.0.0.1", "--host", help="Interface to listen on (0.0.0.0: every one)."),
     port: int = typer.Option(8080, "--port", help="TCP port (the next free one if taken; 0: any)."),
     allow_origin: list[str] = typer.Option(
@@ -24,6 +25,9 @@ def view(
 ) -> None:
     """Serve the σ heatmap over the colon, the ranked patches and the paper's figures.
 
+    A batch folder (`colonmatch batch --out`) opens with its results table; its cases are
+    shown one at a time. Each case's Review panel saves a verdict to its review.json.
+
     Only pages from the viewer's own address (and --allow-origin) may connect.
     """
     from colonmatch.errors import InputError
@@ -35,11 +39,23 @@ def view(
 
     viewer = serve(result, host=host, port=port, block=False, allow_origins=allow_origin,
                    token=new_token() if token else None)
+    batch = getattr(viewer, "batch", None)
+    if batch is not None:
+        failed = [c for c in batch.cases if c.status != "ok"]
+        typer.echo(f"batch {batch.root.name}: {len(batch.cases)} cases ({len(batch.viewable)} "
+                   f"to show, {len(failed)} failed), methods {', '.join(batch.methods) or 'none'}; "
+                   f"ready in {viewer.open_time_s:.1f} s")
+        for c in batch.cases:
+            if c.result_dir is None:
+                typer.echo(f"note: {c.key} not shown: {c.reason}")
+        typer.echo(f"showing {viewer.current or 'no case'}: choose others in the Batch panel")
     d = viewer.data
-    typer.echo(f"{len(d.centers_mm)} patches, {len(d.vertices)} vertices, methods "
-               f"{', '.join(d.method_names)}; ready in {viewer.open_time_s:.1f} s")
-    for note in d.notes:
-        typer.echo(f"note: {note}")
+    if d is not None:
+        ready = "" if batch is not None else f"; ready in {viewer.open_time_s:.1f} s"
+        typer.echo(f"{len(d.centers_mm)} patches, {len(d.vertices)} vertices, methods "
+                   f"{', '.join(d.method_names)}{ready}")
+        for note in d.notes:
+            typer.echo(f"note: {note}")
     if host not in ("127.0.0.1", "localhost", "::1"):
         if not token:
             typer.echo(f"note: listening on {host}: any program that reaches port {viewer.port} "

@@ -431,7 +431,7 @@ def processed_intrinsics(k: Intrinsics, settings: FrameSettings) -> Intrinsics:
     return k.scaled(*settings.scale)
 
 
-def _undistort_maps(k: Intrinsics) -> tuple[np.ndarray, np.ndarray] | None:
+def undistort_maps(k: Intrinsics) -> tuple[np.ndarray, np.ndarray] | None:
     if k.model == "pinhole" or not any(k.dist):
         return None
     size = (k.width, k.height)
@@ -454,7 +454,7 @@ class _Processor:
     def __init__(self, k_full: Intrinsics, settings: FrameSettings) -> None:
         self.settings = settings
         self.k = processed_intrinsics(k_full, settings)
-        self.maps = _undistort_maps(self.k)
+        self.maps = undistort_maps(self.k)
 
     def __call__(self, img: np.ndarray, *, interpolation: int = cv2.INTER_AREA) -> np.ndarray:
         g = _gray_of(img)
