@@ -1,16 +1,24 @@
 """The colonmatch web viewer: the σ heatmap over the CTC colon, in a browser (viser).
 
-``serve(result_dir)`` starts it; ``colonmatch view DIR`` is the command line twin.
+``serve(result_dir)`` starts it (a result folder, or a batch folder); ``colonmatch view DIR``
+is the command line twin. The checks of a match against the CT work without a browser too:
+``VirtualEndoscope`` and ``registered_camera`` (the CT from the registered scope),
+``image_lineup`` (does it look like the frame?), ``CTSlices`` (the CT through a point),
+``write_review`` (a verdict into review.json).
 """
 
 from viewer.app import ViewerApp, serve
 from viewer.colors import ColorScale, Interpolation, default_range, patch_interpolation
 from viewer.data import Camera, MethodScores, ResultData, find_result, load_result
+from viewer.endoscopy import VirtualEndoscope, image_lineup, load_sweep, registered_camera
 from viewer.geometry import fly_to_pose, overview_camera
 from viewer.glb import mesh_glb
+from viewer.review import load_review, write_review
 from viewer.settings import ViewSettings
+from viewer.slices import CTSlices, read_result_ct
 
 __all__ = [
+    "CTSlices",
     "Camera",
     "ColorScale",
     "Interpolation",
@@ -18,12 +26,19 @@ __all__ = [
     "ResultData",
     "ViewSettings",
     "ViewerApp",
+    "VirtualEndoscope",
     "default_range",
     "find_result",
     "fly_to_pose",
+    "image_lineup",
+    "load_review",
+    "load_sweep",
     "load_result",
     "mesh_glb",
     "overview_camera",
     "patch_interpolation",
+    "read_result_ct",
+    "registered_camera",
     "serve",
+    "write_review",
 ]
