@@ -260,3 +260,20 @@ def test_a_signal_removes_the_temporary_folder(tmp_path, signum, status):
     assert proc.returncode == status
     assert proc.stderr.read().strip().splitlines() == ["interrupted: nothing written"]
     assert list((tmp_path / "work").iterdir()) == []
+
+
+@pytest.mark.slow
+def test_overwrite_keeps_the_reviewers_verdicts(sweep_case, tmp_path):
+    """A result's review.json is the user's work: `run --overwrite` carries it over."""
+    from colonmatch.run import RunSettings, run_case
+    from colonmatch.scoring.store import load_summary
+    from viewer.review import load_reviews, make_review, write_review
+
+    settings = RunSettings(poses="gt", methods=("cpd",))
+    out = tmp_path / "result"
+    run_case(sweep_case, out, settings=settings, echo=lambda *_: None)
+    write_review(out, make_review(load_summary(out / "score"), "cpd", "accept",
+                                  comment="checked against the slices", reviewer="tester"))
+    before = load_reviews(out)
+    run_case(sweep_case, out, settings=settings, overwrite=True, echo=lambda *_: None)
+    assert load_reviews(out) == before and before[0].comment == "checked against the slices"

@@ -30,7 +30,7 @@ __all__ = ["DECISIONS", "MAX_COMMENT_CHARS", "REVIEW_FILE", "Review", "ReviewPan
            "load_reviews", "make_review", "review_path", "review_summary", "set_aside",
            "write_review"]
 
-REVIEW_FILE = "review.json"
+REVIEW_FILE = "review.json"     # colonmatch.run.pipeline.REVIEW_FILE carries it over --overwrite
 FORMAT = "colonmatch review"
 VERSION = 1
 DECISIONS = ("accept", "reject", "unsure")

@@ -21,6 +21,7 @@ from colonmatch.registration.settings import ScoreSettings, resolve_score_settin
 from colonmatch.run.case import find_case
 
 RUN_METHODS = ("matcher", "cpd", "icp-point", "icp-plane", "gicp")
+REVIEW_FILE = "review.json"           # the viewer's (viewer.review); kept by --overwrite
 POSE_MODES = ("auto", "track", "gt")            # or a TUM file (RunSettings.poses)
 INPUT_NAMES = ("ct", "frames", "intrinsics", "poses", "annotations", "truth",   # run.json
                "lumen_mask")
@@ -181,4 +182,10 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
             resolved["poses"] = named["poses"]
         write_run_record(tmp, RunRecord(case=case_name, inputs=named, metric=metric,
                                         settings=resolved, timings_s=timings))
+        # A reviewer's verdicts are the user's work, not ours to drop with --overwrite: they
+        # come along (the viewer marks a review of an answer that has since changed).
+        if overwrite and (out_dir / REVIEW_FILE).is_file():
+            import shutil
+
+            shutil.copy2(out_dir / REVIEW_FILE, tmp / REVIEW_FILE)
     return RunResult(out_dir, timings, table.summary(), figures, out_dir / report.name)
