@@ -336,15 +336,10 @@ def write_checkerboard(out: str | Path, views: BoardViews, *, video: bool = Fals
              "square_mm": views.square_mm,
              "T_cam_board": [T.round(9).tolist() for T in views.T_cam_board]}
     if video:
-        import imageio_ffmpeg
+        from data_tools.video import h264_writer
 
         h, w = views.images.shape[1:]
-        writer = imageio_ffmpeg.write_frames(
-            str(out / "video.mp4"), (w, h), fps=fps, codec="libx264", quality=None,
-            macro_block_size=2, ffmpeg_log_level="error",
-            output_params=["-crf", "12", "-preset", "medium", "-threads", "1",
-                           "-fflags", "+bitexact", "-flags:v", "+bitexact", "-map_metadata", "-1"])
-        writer.send(None)
+        writer = h264_writer(out / "video.mp4", (w, h), fps, threads=1)
         for img in views.images:
             rgb = np.ascontiguousarray(np.repeat(img[..., None], 3, -1))
             for _ in range(hold):

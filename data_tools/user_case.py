@@ -129,17 +129,14 @@ def _dress_video(src: Path, dst: Path, size_wh: tuple[int, int], s: UserCaseSett
                  fps: float) -> None:
     import imageio_ffmpeg
 
+    from data_tools.video import h264_writer
+
     W, H = size_wh
     left, top, _, _ = s.border_px
     inside = image_area_mask(size_wh, s)
     reader = imageio_ffmpeg.read_frames(str(src), pix_fmt="rgb24")
     w, h = next(reader)["size"]
-    writer = imageio_ffmpeg.write_frames(
-        str(dst), (W, H), fps=fps, codec="libx264", quality=None, macro_block_size=2,
-        ffmpeg_log_level="error",
-        output_params=["-crf", "12", "-preset", "medium", "-threads", "2", "-fflags",
-                       "+bitexact", "-flags:v", "+bitexact", "-map_metadata", "-1"])
-    writer.send(None)
+    writer = h264_writer(dst, (W, H), fps)
     for raw in reader:
         frame = np.zeros((H, W, 3), np.uint8)
         frame[top:top + h, left:left + w] = np.frombuffer(raw, np.uint8).reshape(h, w, 3)

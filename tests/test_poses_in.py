@@ -56,6 +56,7 @@ def test_100hz_to_30fps_recovers_the_true_poses(tmp_path):
     np.testing.assert_allclose(fp.times_s, FRAMES)
     assert fp.max_interp_gap_s == pytest.approx(0.01, abs=2e-6)
     dp, dr = errors(fp.T_world_cam, motion(FRAMES))
+    print(f"100 Hz -> 30 fps: position error {dp:.2g} mm, rotation error {dr:.3f} deg at most")
     assert dp < 1e-3 and dr < 0.03, (dp, dr)
     assert dp > 1e-5            # the file's 9 digits are not the bound: interpolation is
 

@@ -74,6 +74,10 @@ def test_step_commands_find_the_polyp(user_case, sweep_case, tmp_path):
     _, T_est = read_tum(res / "recon" / "poses.txt")
     _, T_true = read_tum(sweep_case / "trajectory_gt.txt")
     position_error_mm = np.linalg.norm(T_est[:, :3, 3] - T_true[:, :3, 3], axis=1)
+    R = np.einsum("nji,njk->nik", T_est[:, :3, :3], T_true[:, :3, :3])
+    angle_deg = np.degrees(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    print(f"EM poses at the frames: position error max {position_error_mm.max():.3f} mm, "
+          f"median {np.median(position_error_mm):.3f} mm; rotation max {angle_deg.max():.2f} deg")
     assert position_error_mm.max() < 0.1, position_error_mm.max()      # measured 0.047
     # The scope's frame and the burnt-in clock are masked, the wall is not.
     record = json.loads((res / "recon" / "reconstruction.json").read_text(encoding="utf-8"))

@@ -281,7 +281,9 @@ class ViewerApp:
         if self.scope is None:
             return
         m, k = self.scores, self.selected
-        self.scope.update(m.T_ct_oc[k] if m.T_ct_oc is not None else None, self.vertex_colors())
+        # The σ colours only when asked: interpolating them is not free on a 200k-vertex colon.
+        rgb = self.vertex_colors() if self.scope.sigma_colours.value else None
+        self.scope.update(m.T_ct_oc[k] if m.T_ct_oc is not None else None, rgb)
 
     def _update_ct(self) -> None:
         if self.ct is None:

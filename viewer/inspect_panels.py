@@ -90,7 +90,8 @@ class ScopePanel:
 
     def update(self, T_ct_oc: np.ndarray | None, vertex_rgb: np.ndarray | None) -> None:
         """Render frame ``self.frame.value`` from the camera ``T_ct_oc`` puts it at and show it
-        beside the real frame; None (no transforms) leaves a note."""
+        beside the real frame; None (no transforms) leaves a note. ``vertex_rgb``: the σ
+        colours, given when the "σ colours" box is ticked (None: plain shading)."""
         import time
 
         if T_ct_oc is None:
@@ -99,8 +100,7 @@ class ScopePanel:
         j = int(self.frame.value)
         t0 = time.perf_counter()
         self.T_ct_cam = self.sweep.T_ct_cam(T_ct_oc, j)
-        r = self.endoscope.render(self.T_ct_cam, self.sweep.intrinsics,
-                                  vertex_rgb=vertex_rgb if self.sigma_colours.value else None)
+        r = self.endoscope.render(self.T_ct_cam, self.sweep.intrinsics, vertex_rgb=vertex_rgb)
         self.render_s = time.perf_counter() - t0
         self.virtual = r.image_rgb
         self.real = self.frames(j) if self.frames is not None else None

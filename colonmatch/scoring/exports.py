@@ -39,7 +39,7 @@ FRAME = "CT physical LPS mm"
 
 
 def write_exports(folder: str | Path, table: ScoreTable, *, cloud_path: str | Path,
-                  ctc_dir: str | Path, top_k: int = TOP_K) -> Path:
+                  ctc_dir: str | Path, top_k: int = TOP_K, cloud=None, colon=None) -> Path:
     """Write ``folder/slicer/`` for ``table`` (the caller makes ``folder`` atomic).
 
     Args:
@@ -48,6 +48,8 @@ def write_exports(folder: str | Path, table: ScoreTable, *, cloud_path: str | Pa
         cloud_path: the OC cloud that was scored (any frame and scale).
         ctc_dir: the CTC folder; without its ``colon.ply`` no ``colon_sigma.vtp`` is written.
         top_k: candidates per method in the markups files.
+        cloud, colon: the cloud (Open3D PointCloud) and the CTC mesh (``Ply``) when the
+            caller has read them already (``score_to_dir``); else read from the paths.
     Returns:
         The ``slicer`` folder.
     """
@@ -58,22 +60,18 @@ def write_exports(folder: str | Path, table: ScoreTable, *, cloud_path: str | Pa
     out = Path(folder) / EXPORT_DIR
     out.mkdir()
     mesh_path = Path(ctc_dir) / "colon.ply"
-    if mesh_path.is_file():
-        mesh = read_ply(mesh_path)
-        interp = patch_interpolation(mesh.points, table.centers_mm)
-        write_vtp(out / "colon_sigma.vtp", mesh.points, mesh.faces,
+    if colon is None and mesh_path.is_file():
+        colon = read_ply(mesh_path)
+    if colon is not None:
+        interp = patch_interpolation(colon.points, table.centers_mm)
+        write_vtp(out / "colon_sigma.vtp", colon.points, colon.faces,
                   {sigma_array_name(m.name): interp(m.sigma) for m in table.methods},
-                  normals=mesh.normals)
-    cloud_path = Path(cloud_path)
-    if cloud_path.suffix.lower() == ".ply":
-        ply = read_ply(cloud_path)
-        points, normals, colors = ply.points, ply.normals, ply.colors
-    else:
-        pcd = read_cloud(cloud_path)
-        colors = (np.round(np.asarray(pcd.colors) * 255).astype(np.uint8)
-                  if pcd.has_colors() else None)
-        points, normals = np.asarray(pcd.points), None
-    points, normals = validate_cloud(points, normals, source=str(cloud_path))
+                  normals=colon.normals)
+    pcd = read_cloud(cloud_path) if cloud is None else cloud
+    colors = (np.round(np.asarray(pcd.colors) * 255).astype(np.uint8)
+              if pcd.has_colors() else None)
+    normals = np.asarray(pcd.normals) if pcd.has_normals() else None
+    points, normals = validate_cloud(np.asarray(pcd.points), normals, source=str(cloud_path))
     # The cloud as scored, in its own frame: what transform_{method}.tfm moves in Slicer.
     write_vtp(out / "oc_cloud.vtp", points, None, {}, normals=normals, colors=colors)
     summary = table.summary()

@@ -129,27 +129,49 @@ def score_files(cloud_path: str | Path, ctc_dir: str | Path, *,
                 settings: ScoreSettings = ScoreSettings()) -> ScoreTable:
     """Read an OC cloud file and a CTC folder (and ``cameras``, a TUM file of the frames the
     cloud came from, in its frame: `reconstruct`'s poses.txt) and score them; writes nothing."""
-    from colonmatch.io.ply import read_ply, to_triangle_mesh
-
-    cloud_path, ctc_dir = Path(cloud_path), Path(ctc_dir)
     for m in methods:
         get_method(m)
+    return _score_inputs(_read_inputs(cloud_path, ctc_dir, cameras), methods, settings)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Inputs:
+    """What `score` reads, read once: the cloud (Open3D), the patches, the CTC mesh (a
+    :class:`colonmatch.io.ply.Ply`, or None) and the scope positions (C, 3) or None."""
+
+    cloud_path: Path
+    cloud: object
+    patches: object
+    colon: object
+    cameras: np.ndarray | None
+
+
+def _read_inputs(cloud_path, ctc_dir, cameras) -> _Inputs:
+    from colonmatch.io.ply import read_ply
+
+    cloud_path, ctc_dir = Path(cloud_path), Path(ctc_dir)
     pcd = read_cloud(cloud_path)
     patches = _load_patches(ctc_dir)
-    mesh = None
+    colon = None
     if (ctc_dir / "colon.ply").is_file():
         colon = read_ply(ctc_dir / "colon.ply")
         if len(colon.faces) == 0:
             raise InputError(ctc_dir / "colon.ply", "the CTC mesh has no triangles")
-        mesh = to_triangle_mesh(colon)
-    P, nrm = validate_cloud(pcd, source=str(cloud_path))
     C = None
     if cameras is not None:
         from colonmatch.io.trajectory import read_tum
 
         C = read_tum(cameras)[1][:, :3, 3]
-    return score(P, patches, methods=methods, surface=mesh, normals=nrm, cameras=C,
-                 settings=settings)
+    return _Inputs(cloud_path, pcd, patches, colon, C)
+
+
+def _score_inputs(inputs: _Inputs, methods: Sequence[str], settings: ScoreSettings) -> ScoreTable:
+    from colonmatch.io.ply import to_triangle_mesh
+
+    mesh = None if inputs.colon is None else to_triangle_mesh(inputs.colon)
+    P, nrm = validate_cloud(inputs.cloud, source=str(inputs.cloud_path))
+    return score(P, inputs.patches, methods=methods, surface=mesh, normals=nrm,
+                 cameras=inputs.cameras, settings=settings)
 
 
 def read_cloud(path: str | Path):
@@ -186,11 +208,12 @@ def score_to_dir(cloud_path: str | Path, ctc_dir: str | Path, out_dir: str | Pat
         get_method(m)
     inputs = (cloud_path, ctc_dir) + ((cameras,) if cameras is not None else ())
     check_output(out_dir, inputs=inputs, overwrite=overwrite)     # before the scoring
-    table = score_files(cloud_path, ctc_dir, methods=methods, cameras=cameras,
-                        settings=settings)
+    read = _read_inputs(cloud_path, ctc_dir, cameras)         # once, for scores and exports
+    table = _score_inputs(read, methods, settings)
     with atomic_dir(out_dir, overwrite=overwrite, inputs=inputs, command="score") as tmp:
         write_score_dir(tmp, table)
-        write_exports(tmp, table, cloud_path=cloud_path, ctc_dir=ctc_dir)
+        write_exports(tmp, table, cloud_path=cloud_path, ctc_dir=ctc_dir, cloud=read.cloud,
+                      colon=read.colon)
     return table
 
 

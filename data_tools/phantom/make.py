@@ -118,7 +118,7 @@ def field_rows(settings: PhantomSettings) -> tuple[np.ndarray, np.ndarray | None
 
 
 def _write_video(tmp: Path, colon: Colon, mesh, settings: PhantomSettings, K: Intrinsics, bar):
-    import imageio_ffmpeg
+    from data_tools.video import h264_writer
 
     texture = make_texture(colon.length_mm, float(colon.radius_knots_mm.mean()), settings.seed)
     light = LightSettings()
@@ -132,12 +132,7 @@ def _write_video(tmp: Path, colon: Colon, mesh, settings: PhantomSettings, K: In
     upper, lower = field_rows(settings)
     vign_u = renderer.vignette(K, upper)
     vign_l = None if lower is None else renderer.vignette(K, lower)
-    writer = imageio_ffmpeg.write_frames(
-        str(tmp / "video.mp4"), (settings.width, settings.height), fps=settings.fps, codec="libx264",
-        quality=None, macro_block_size=2, ffmpeg_log_level="error",
-        output_params=["-crf", "12", "-preset", "medium", "-threads", "2",
-                       "-fflags", "+bitexact", "-flags:v", "+bitexact", "-map_metadata", "-1"])
-    writer.send(None)
+    writer = h264_writer(tmp / "video.mp4", (settings.width, settings.height), settings.fps)
     apexes = [polyp_frame(colon, i)[1] for i in range(len(colon.polyps))]
     visible: list[list[int]] = [[] for _ in apexes]
     gain = None
