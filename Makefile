@@ -33,7 +33,7 @@ demo: install
 	$(VENV)/bin/colonmatch demo --out $(DEMO_OUT) --overwrite
 
 lint: install
-	$(VENV)/bin/ruff check colonmatch viewer data_tools tests examples benchmarks
+	$(VENV)/bin/ruff check colonmatch tests examples benchmarks
 
 test-fast: install
 	$(VENV)/bin/pytest -q -m "not slow"

@@ -15,18 +15,21 @@ from __future__ import annotations
 
 import argparse
 import shutil
+import sys
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root: tests.fixtures
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
     from colonmatch.ctc import CTCSettings
+    from colonmatch.phantom import make_phantom
     from colonmatch.run import RunSettings
     from colonmatch.run.batch import run_batch
-    from data_tools.local_cluster import Cluster
-    from data_tools.phantom import make_phantom
+    from tests.fixtures.local_cluster import Cluster
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=3)

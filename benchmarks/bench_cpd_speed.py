@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 def load_case(args):
     """(patches, surface, wall, polyp patch index, center, normal)."""
     if args.synthetic:
-        from data_tools.synthetic.colon import extract_patches, synthetic_colon
+        from tests.fixtures.synthetic.colon import extract_patches, synthetic_colon
 
         col = synthetic_colon(0, n_polyps=3)
         ps = extract_patches(col, radius_mm=args.radius)
@@ -55,7 +55,7 @@ def main() -> None:
     from colonmatch.registration.pycpd_ref import pycpd_rigid
     from colonmatch.registration.settings import ScoreSettings
     from colonmatch.scoring import score
-    from data_tools.synthetic.colon import cut_oc_view
+    from tests.fixtures.synthetic.colon import cut_oc_view
 
     ps, colon, wall, pidx, center, normal = load_case(args)
     view = cut_oc_view(wall, center, normal, seed=7, radius_mm=ps.radius_mm,

@@ -216,7 +216,7 @@ def main() -> None:
     if args.phantom:
         case = Path(args.phantom)
         if args.phantom == "new":
-            from data_tools.phantom import make_phantom
+            from colonmatch.phantom import make_phantom
 
             case = work / "phantom"
             if not (case / "truth.json").exists():

@@ -1,6 +1,6 @@
 """Accuracy of every method: which patch does an OC-like cloud of a polyp match?
 
-Random phantoms (``data_tools.phantom.make_phantom(preset="random")``, polyps 5-20 mm),
+Random phantoms (``colonmatch.phantom.make_phantom(preset="random")``, polyps 5-20 mm),
 their CTC patches (``colonmatch.ctc.extract_ctc``, 370 patches), and for each polyp
 OC-like clouds cut from the true wall (phantom.stl): the wall seen from a camera 15-35 mm
 from the polyp, within the patch radius of the polyp's top along the wall (as the run crops a
@@ -30,7 +30,7 @@ def phantom_cases(work: Path, radius_mm: float, n_clouds: int, views_per_polyp: 
     import open3d as o3d
 
     from colonmatch.ctc import CTCSettings, extract_ctc, load_patches
-    from data_tools.phantom.make import make_phantom
+    from colonmatch.phantom.make import make_phantom
 
     seed, made = 0, 0
     while made < n_clouds:
@@ -56,7 +56,7 @@ def phantom_cases(work: Path, radius_mm: float, n_clouds: int, views_per_polyp: 
 
 
 def synthetic_cases(radius_mm: float, n_clouds: int, views_per_polyp: int):
-    from data_tools.synthetic.colon import extract_patches, synthetic_colon
+    from tests.fixtures.synthetic.colon import extract_patches, synthetic_colon
 
     seed, made = 0, 0
     while made < n_clouds:
@@ -87,7 +87,7 @@ def main() -> None:
 
     from colonmatch.registration.settings import ScoreSettings
     from colonmatch.scoring import score
-    from data_tools.synthetic.colon import cut_oc_view
+    from tests.fixtures.synthetic.colon import cut_oc_view
 
     methods = tuple(args.methods.split(","))
     settings = ScoreSettings(progress=False)

@@ -11,14 +11,18 @@ counted as a view, as in eq. 1); StereoBM's is disparity·pixel evaluations per 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from functools import partial
+from pathlib import Path
 
 import cv2
 import numpy as np
 
 from colonmatch.recon.planesweep import SweepSettings, plane_sweep, sweep_operands
-from data_tools.synthetic.scenes import plane_scene, sideways_poses
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root: tests.fixtures
+from tests.fixtures.synthetic.scenes import plane_scene, sideways_poses  # noqa: E402
 
 
 def stereobm_reference():

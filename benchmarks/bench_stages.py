@@ -153,8 +153,8 @@ def main() -> None:
     ap.add_argument("--pycpd", action="store_true", help="also score with pycpd (slow)")
     args = ap.parse_args()
     from colonmatch.ctc import extract_ctc
+    from colonmatch.phantom import make_phantom
     from colonmatch.run.case import find_case
-    from data_tools.phantom import make_phantom
 
     methods = args.methods + ["pycpd"] * args.pycpd
     w, h = (int(v) for v in args.size.lower().split("x"))

@@ -24,7 +24,7 @@ import numpy as np
 
 
 def make_cases(out: Path, n: int, negatives: int, size: str, frames: int) -> list[Path]:
-    from data_tools.phantom import make_phantom
+    from colonmatch.phantom import make_phantom
 
     w, h = (int(v) for v in size.split("x"))
     cases = []

@@ -8,7 +8,7 @@ compare; the absolute milliseconds are for this run only.
 
     python benchmarks/bench_viewer_render.py [RESULT_DIR] [--repeats 15]
 
-Without RESULT_DIR a synthetic result folder (data_tools/synthetic/result_dir.py: a 200k
+Without RESULT_DIR a synthetic result folder (tests/fixtures/synthetic/result_dir.py: a 200k
 vertex tube) is made in a temporary folder.
 """
 
@@ -35,15 +35,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = args.result
         if root is None:
-            from data_tools.synthetic.result_dir import make_result_dir
+            from tests.fixtures.synthetic.result_dir import make_result_dir
 
             root = make_result_dir(Path(tmp) / "result", n_theta=400, n_len=500).root
         run(root, args.repeats)
 
 
 def run(root: Path, repeats: int) -> None:
-    from viewer.data import load_result
-    from viewer.endoscopy import VirtualEndoscope, registered_camera
+    from colonmatch.viewer.data import load_result
+    from colonmatch.viewer.endoscopy import VirtualEndoscope, registered_camera
 
     data = load_result(root)
     if data.camera is None:

@@ -4,7 +4,7 @@
     .venv/bin/python benchmarks/screenshot_viewer.py demo_out/result docs/img/scope_vs_ct.png --scope
 
 Serves the result on 127.0.0.1 (a free port), opens it in chromium with SwiftShader WebGL
-through playwright, waits until the heatmap shows, and saves the page (``viewer.screenshot``).
+through playwright, waits until the heatmap shows, and saves the page (``tests.fixtures.screenshot``).
 With ``--scope``: selects the matcher's match and saves the page; then ``*_flown.png``, the
 page after *Fly to the registered scope*, and ``*_pair.png``, the frame and the CT rendering
 side by side as the panel downloads it; prints the times and the line-up figure.
@@ -21,8 +21,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def scope_screenshot(result: Path, png: Path, *, method: str, timeout_s: float) -> None:
-    from viewer.app import serve
-    from viewer.screenshot import (
+    from colonmatch.viewer.app import serve
+    from tests.fixtures.screenshot import (
         headless_chromium,
         save_page,
         scene_pixels,
@@ -77,7 +77,7 @@ def main() -> None:
         scope_screenshot(args.result, args.png, method=args.method, timeout_s=args.timeout_s)
         return
 
-    from viewer.screenshot import screenshot
+    from tests.fixtures.screenshot import screenshot
 
     png = screenshot(args.result, args.png, timeout_s=args.timeout_s)
     print(f"wrote {png}")

@@ -15,7 +15,7 @@ os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 @pytest.fixture(scope="session")
 def small_paper_case(tmp_path_factory):
     """The ``paper`` phantom at full CT resolution with a small, short video (320x90, 6 frames)."""
-    from data_tools.phantom import make_phantom
+    from colonmatch.phantom import make_phantom
 
     out = tmp_path_factory.mktemp("phantom") / "paper_small"
     make_phantom(out, seed=0, preset="paper", width=320, height=90, n_frames=6, progress=False)
@@ -25,7 +25,7 @@ def small_paper_case(tmp_path_factory):
 @pytest.fixture(scope="session")
 def sweep_case(tmp_path_factory):
     """A paper phantom with enough parallax for a reconstruction (640x180, 16 frames)."""
-    from data_tools.phantom import make_phantom
+    from colonmatch.phantom import make_phantom
 
     out = tmp_path_factory.mktemp("phantom") / "paper_sweep"
     make_phantom(out, seed=0, preset="paper", width=640, height=180, n_frames=16, progress=False)
@@ -39,7 +39,7 @@ def browser():
     break the tests after it that run their own (``asyncio.run``)."""
     from pathlib import Path
 
-    from viewer.screenshot import CHROMIUM, headless_chromium
+    from tests.fixtures.screenshot import CHROMIUM, headless_chromium
 
     if not Path(CHROMIUM).exists():
         pytest.skip(f"{CHROMIUM} not installed (apt-get install chromium; `make test` does it)")

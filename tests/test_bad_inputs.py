@@ -484,7 +484,7 @@ def test_odd_arguments_are_named(tmp_path, monkeypatch, capfd):
 def test_a_method_named_twice_is_scored_once():
     from colonmatch.registration.settings import ScoreSettings
     from colonmatch.scoring import score
-    from data_tools.synthetic.colon import cut_oc_view, extract_patches, synthetic_colon
+    from tests.fixtures.synthetic.colon import cut_oc_view, extract_patches, synthetic_colon
 
     colon = synthetic_colon(3, length_mm=60.0, n_polyps=1)
     patches = extract_patches(colon, n_patches=4, radius_mm=15.0)

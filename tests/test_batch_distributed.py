@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from colonmatch.errors import InputError
-from data_tools.local_cluster import Cluster
+from tests.fixtures.local_cluster import Cluster
 
 CASES = ("c0", "c1", "c2")
 
@@ -88,7 +88,7 @@ def test_a_task_lost_on_the_cluster_is_a_failed_case(tmp_path, monkeypatch):
 @pytest.fixture(scope="module")
 def cases(tmp_path_factory) -> Path:
     """Three small phantoms (coarse CT, 12 frames) in ``ROOT/c0``, ``c1``, ``c2``."""
-    from data_tools.phantom import make_phantom
+    from colonmatch.phantom import make_phantom
 
     root = tmp_path_factory.mktemp("cases")
     for seed, name in enumerate(CASES):

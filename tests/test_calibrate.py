@@ -1,6 +1,6 @@
 """`colonmatch calibrate` (colonmatch.calib): a camera recovered from rendered checkerboards.
 
-The renders (data_tools/checkerboard.py) are exact ray casts through a known camera, so the
+The renders (tests/fixtures/checkerboard.py) are exact ray casts through a known camera, so the
 calibration is compared with the truth: fx, fy, cx, cy within 0.5 %, the distortion within
 1 px of the true one over the pixels the board covered, RMS reprojection under 0.1 px. The
 OpenCV YAML/XML import is checked against files written by ``cv2.FileStorage`` itself.
@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 import pytest
 
-import data_tools.checkerboard as cb
+import tests.fixtures.checkerboard as cb
 from colonmatch.calib import calibrate, calibrate_to_file
 from colonmatch.errors import InputError
 from colonmatch.io.intrinsics import Intrinsics, read_intrinsics, read_intrinsics_record

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from colonmatch.errors import InputError
 from colonmatch.io.ct import write_ct
-from data_tools.synthetic.torus_ct import Torus, make_volume, rotation
+from tests.fixtures.synthetic.torus_ct import Torus, make_volume, rotation
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ from colonmatch.ctc import CTCSettings, extract_ctc, load_patches, read_annotati
 from colonmatch.errors import InputError
 from colonmatch.io.atomic import MARKER
 from colonmatch.io.ct import CTVolume, write_ct
-from data_tools.synthetic.torus_ct import Torus, make_volume
+from tests.fixtures.synthetic.torus_ct import Torus, make_volume
 
 SETTINGS = CTCSettings(n_patches=20, patch_radius_mm=6.0, point_spacing_mm=0.8)
 

@@ -12,7 +12,7 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def paper_case(tmp_path_factory):
-    phantom = pytest.importorskip("data_tools.phantom")
+    phantom = pytest.importorskip("colonmatch.phantom")
     case = tmp_path_factory.mktemp("paper") / "case"
     # The CT does not depend on the video: a small, short one keeps the test quick.
     phantom.make_phantom(case, seed=0, preset="paper", progress=False, width=320, height=90, n_frames=4)

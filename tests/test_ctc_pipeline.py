@@ -17,7 +17,7 @@ from colonmatch.ctc import (
     extract_ctc,
     load_patches,
 )
-from data_tools.synthetic.torus_ct import (
+from tests.fixtures.synthetic.torus_ct import (
     Torus,
     area_samples,
     make_volume,

@@ -52,7 +52,16 @@ def test_run_case_example_names_the_polyp(sweep_case, tmp_path):
 
 
 def test_calibrate_example_recovers_the_camera(tmp_path):
-    out = _run(EXAMPLES / "06_calibrate.py", tmp_path / "board", "--model", "fisheye", timeout=300)
+    from colonmatch.io.intrinsics import write_intrinsics
+    from tests.fixtures.checkerboard import render_checkerboard, write_checkerboard
+
+    views = render_checkerboard(model="fisheye", n_views=15, seed=0)
+    board = write_checkerboard(tmp_path / "board", views)
+    write_intrinsics(tmp_path / "true.json", views.intrinsics)
+    out = _run(EXAMPLES / "06_calibrate.py", board / "frames", "--board", "9x6", "--square", "10",
+               "--model", "fisheye", "--truth", tmp_path / "true.json",
+               "--out", tmp_path / "K.json", timeout=300)
+    assert (tmp_path / "K.json").is_file()
     assert float(re.search(r"RMS reprojection error ([0-9.]+) px", out).group(1)) < 0.3
     for name in ("fx", "fy", "cx", "cy"):
         error_pct = float(re.search(rf"{name}: .*\(([-+0-9.]+) %\)", out).group(1))

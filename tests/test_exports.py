@@ -1,7 +1,7 @@
 """The score folder's `slicer/` files read back as they were meant: the σ model (VTK XML
 PolyData), the OC cloud in CT space (PLY), the transform (ITK .tfm, JSON), the candidates.
 
-The synthetic result (data_tools.synthetic.result_dir) knows its answers: every patch's
+The synthetic result (tests.fixtures.synthetic.result_dir) knows its answers: every patch's
 T_ct_oc carries the OC cap onto that patch with scale 1.3, and cpd's σ is lowest (0.5) at
 polyp 1's patch.
 """
@@ -28,7 +28,7 @@ from colonmatch.scoring.exports import (
 )
 from colonmatch.scoring.vertex_sigma import patch_interpolation
 from colonmatch.transforms import apply_T
-from data_tools.synthetic.result_dir import make_result_dir
+from tests.fixtures.synthetic.result_dir import make_result_dir
 
 SCALE = 1.3          # the synthetic reconstruction's scale (result_dir.make_result_dir)
 
@@ -266,7 +266,7 @@ def test_candidates_are_a_markups_list_of_the_lowest_sigma(result, tmp_path):
 
 def test_the_viewer_uses_the_moved_interpolation():
     import colonmatch.scoring.vertex_sigma as vs
-    from viewer import colors
+    from colonmatch.viewer import colors
 
     assert colors.patch_interpolation is vs.patch_interpolation
     assert colors.Interpolation is vs.Interpolation

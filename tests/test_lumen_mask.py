@@ -15,7 +15,7 @@ from colonmatch.ctc.segment import segment_lumen
 from colonmatch.errors import InputError
 from colonmatch.io.ct import write_ct
 from colonmatch.run.case import find_case
-from data_tools.synthetic.torus_ct import (
+from tests.fixtures.synthetic.torus_ct import (
     Torus,
     area_samples,
     make_volume,

@@ -14,7 +14,7 @@ from colonmatch.ctc.annotations import DEFAULT_DIAMETER_MM
 from colonmatch.errors import InputError
 from colonmatch.io.markups import SCHEMA, read_markup_points, read_markups, write_markups
 from colonmatch.run.case import find_case
-from data_tools.synthetic.torus_ct import Torus, make_volume, rotation
+from tests.fixtures.synthetic.torus_ct import Torus, make_volume, rotation
 
 SETTINGS = CTCSettings(n_patches=30, patch_radius_mm=6.0, point_spacing_mm=0.8)
 

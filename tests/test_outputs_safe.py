@@ -51,7 +51,7 @@ def _refused(monkeypatch, capsys, root: Path, out, *args, says: str) -> None:
 def case(tmp_path_factory) -> Path:
     """A case folder as `colonmatch phantom` leaves it (marked), with a tiny real CT."""
     from colonmatch.io.ct import write_ct
-    from data_tools.synthetic.torus_ct import Torus, make_volume
+    from tests.fixtures.synthetic.torus_ct import Torus, make_volume
 
     root = tmp_path_factory.mktemp("safe") / "case"
     root.mkdir()
@@ -68,7 +68,7 @@ def _score_inputs(root: Path, n_patches: int, *, marked: bool = True) -> tuple[P
     import open3d as o3d
 
     from colonmatch.ctc import PatchSet, write_patches
-    from data_tools.synthetic.colon import cut_oc_view, extract_patches, synthetic_colon
+    from tests.fixtures.synthetic.colon import cut_oc_view, extract_patches, synthetic_colon
 
     colon = synthetic_colon(3, length_mm=110.0, n_polyps=2)
     sp = extract_patches(colon, n_patches=n_patches, radius_mm=15.0)
@@ -267,7 +267,7 @@ def test_overwrite_keeps_the_reviewers_verdicts(sweep_case, tmp_path):
     """A result's review.json is the user's work: `run --overwrite` carries it over."""
     from colonmatch.run import RunSettings, run_case
     from colonmatch.scoring.store import load_summary
-    from viewer.review import load_reviews, make_review, write_review
+    from colonmatch.viewer.review import load_reviews, make_review, write_review
 
     settings = RunSettings(poses="gt", methods=("cpd",))
     out = tmp_path / "result"

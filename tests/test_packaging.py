@@ -5,10 +5,10 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
-import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
@@ -25,7 +25,7 @@ def _dist_name(requirement: str) -> str:
 def _imported_modules() -> set[str]:
     pattern = re.compile(r"^\s*(?:from|import)\s+([A-Za-z_][A-Za-z0-9_]*)", re.MULTILINE)
     found: set[str] = set()
-    for folder in ("colonmatch", "viewer", "data_tools"):
+    for folder in ("colonmatch",):
         for f in (ROOT / folder).rglob("*.py"):
             found.update(pattern.findall(f.read_text(encoding="utf-8")))
     return found
@@ -62,3 +62,15 @@ def test_citation_file_parses_and_cites_the_paper():
     assert str(cff["version"]) == PYPROJECT["project"]["version"]
     paper = cff["preferred-citation"]
     assert paper["year"] == 2014 and paper["authors"][0]["family-names"] == "Roth"
+
+
+def test_only_colonmatch_is_installed():
+    """`pip install .` puts one top-level package into site-packages: no `viewer`, `tests`
+    or `data_tools` beside it (generic names that collide with other projects)."""
+    from setuptools import find_packages
+
+    config = PYPROJECT["tool"]["setuptools"]["packages"]["find"]
+    packages = find_packages(str(ROOT), include=config["include"], exclude=config.get("exclude", ()))
+    assert "colonmatch" in packages and "colonmatch.viewer" in packages
+    assert "colonmatch.phantom" in packages
+    assert {p.split(".")[0] for p in packages} == {"colonmatch"}, packages

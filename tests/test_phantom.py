@@ -37,7 +37,7 @@ def _scene(case):
 
 
 def test_same_seed_same_bytes(tmp_path):
-    from data_tools.phantom import make_phantom
+    from colonmatch.phantom import make_phantom
 
     kw = dict(seed=3, preset="random", width=96, height=32, n_frames=3, spacing_mm=(1.6, 1.6, 2.0),
               progress=False)
@@ -54,8 +54,8 @@ def test_paper_polyps_are_8_and_15_mm(small_paper_case):
     """Measured on the written STL: the footprint of each bump above the polyp-free wall."""
     import open3d as o3d
 
-    from data_tools.phantom.geometry import make_colon
-    from data_tools.phantom.settings import preset_settings
+    from colonmatch.phantom.geometry import make_colon
+    from colonmatch.phantom.settings import preset_settings
 
     truth = json.loads((small_paper_case / "truth.json").read_text())
     assert sorted(p["diameter_mm"] for p in truth["polyps"]) == [8.0, 15.0]

@@ -9,7 +9,7 @@ from colonmatch.recon.planesweep import inverse_depth_planes, sweep_operands
 from colonmatch.recon.planesweep.costs import PlaneCost
 from colonmatch.recon.planesweep.geometry import GEOMETRY_PLANES, footprint_spans
 from colonmatch.transforms import look_at
-from data_tools.synthetic.scenes import bumpy_scene
+from tests.fixtures.synthetic.scenes import bumpy_scene
 
 W, H = 160, 96
 K = np.array([[100.0, 0, (W - 1) / 2], [0, 100.0, (H - 1) / 2], [0, 0, 1]])

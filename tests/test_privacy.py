@@ -208,7 +208,7 @@ class _Called(Exception):
 @pytest.fixture(scope="module")
 def patient_case(tmp_path_factory):
     """A small `paper` phantom (coarse CT, 12 frames) in ``.../Doe^Jane_19700101/case``."""
-    from data_tools.phantom import make_phantom
+    from colonmatch.phantom import make_phantom
 
     case = tmp_path_factory.mktemp("privacy") / PATIENT / "case"
     make_phantom(case, seed=0, preset="paper", width=320, height=90, n_frames=12,

@@ -19,7 +19,7 @@ from colonmatch.recon.frames import (
     read_raw_frames,
 )
 from colonmatch.transforms import look_at
-from data_tools.synthetic.scenes import bumpy_scene
+from tests.fixtures.synthetic.scenes import bumpy_scene
 
 T0 = look_at(np.zeros(3), np.array([0.0, 0.0, 30.0]), np.array([0.0, -1.0, 0.0]))
 

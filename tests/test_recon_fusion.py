@@ -12,7 +12,7 @@ from colonmatch.recon.fusion import (
     fuse_depth_maps,
     statistical_inliers,
 )
-from data_tools.synthetic.scenes import plane_scene, sideways_poses
+from tests.fixtures.synthetic.scenes import plane_scene, sideways_poses
 
 W, H = 120, 80
 K = np.array([[90.0, 0, (W - 1) / 2], [0, 90.0, (H - 1) / 2], [0, 0, 1]])

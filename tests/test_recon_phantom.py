@@ -14,7 +14,7 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def case(tmp_path_factory):
-    phantom = pytest.importorskip("data_tools.phantom")
+    phantom = pytest.importorskip("colonmatch.phantom")
     out = tmp_path_factory.mktemp("phantom") / "case"
     phantom.make_phantom(out, seed=0, preset="paper", width=960, height=270, n_frames=48,
                          progress=False)

@@ -16,7 +16,7 @@ from colonmatch.io.trajectory import read_tum, write_tum
 from colonmatch.recon import ReconSettings, SweepSettings, reconstruct
 from colonmatch.recon.frames import FrameSettings
 from colonmatch.transforms import look_at
-from data_tools.synthetic.scenes import bumpy_scene
+from tests.fixtures.synthetic.scenes import bumpy_scene
 
 W, H = 160, 96
 KI = Intrinsics(width=W, height=H, fx=100.0, fy=100.0, cx=(W - 1) / 2, cy=(H - 1) / 2)

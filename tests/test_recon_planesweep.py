@@ -20,7 +20,7 @@ from colonmatch.recon.planesweep import (
 from colonmatch.recon.planesweep.geometry import coverage_count, footprint_spans
 from colonmatch.recon.planesweep.warps import derotate_view
 from colonmatch.transforms import look_at
-from data_tools.synthetic.scenes import bumpy_scene, plane_scene, sideways_poses
+from tests.fixtures.synthetic.scenes import bumpy_scene, plane_scene, sideways_poses
 
 W, H = 160, 96
 K = np.array([[100.0, 0, (W - 1) / 2], [0, 100.0, (H - 1) / 2], [0, 0, 1]])

@@ -12,7 +12,7 @@ from colonmatch.recon.evaluate import absolute_trajectory_error, align_trajector
 from colonmatch.recon.frames import FrameSettings, prepare_frames
 from colonmatch.recon.tracking import TrackingSettings, bundle_adjust, track_camera
 from colonmatch.transforms import look_at, rotation_angle_deg
-from data_tools.synthetic.scenes import bumpy_scene
+from tests.fixtures.synthetic.scenes import bumpy_scene
 
 W, H = 240, 144
 KI = Intrinsics(width=W, height=H, fx=150.0, fy=150.0, cx=(W - 1) / 2, cy=(H - 1) / 2)
@@ -76,7 +76,7 @@ def test_klt_follows_the_texture_not_the_moving_light():
     the wall moves. On gray levels it drags KLT; on the locally normalised images it does not."""
     from colonmatch.recon.frames import Frames
     from colonmatch.recon.tracking import klt_tracks
-    from data_tools.synthetic.scenes import random_texture
+    from tests.fixtures.synthetic.scenes import random_texture
 
     tex = random_texture((H + 40, W + 40), seed=3, blur_px=1.5).astype(np.float32)
     shift = np.array([2.6, -1.3])                            # texture motion, pixels

@@ -250,7 +250,7 @@ def test_reconstruct_a_window_stamps_poses_with_video_times(tmp_path):
     from colonmatch.io.trajectory import read_tum
     from colonmatch.recon import ReconSettings, SweepSettings, reconstruct
     from colonmatch.transforms import look_at
-    from data_tools.synthetic.scenes import bumpy_scene
+    from tests.fixtures.synthetic.scenes import bumpy_scene
 
     w, h = 160, 96
     k = Intrinsics(width=w, height=h, fx=100.0, fy=100.0, cx=(w - 1) / 2, cy=(h - 1) / 2)

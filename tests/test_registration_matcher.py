@@ -17,7 +17,7 @@ from colonmatch.registration.matcher import (
 )
 from colonmatch.registration.surface import Surface
 from colonmatch.transforms import apply_T
-from data_tools.synthetic.colon import cut_oc_view, extract_patches, synthetic_colon
+from tests.fixtures.synthetic.colon import cut_oc_view, extract_patches, synthetic_colon
 
 
 @pytest.fixture(scope="module")

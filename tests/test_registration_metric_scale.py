@@ -16,7 +16,7 @@ from colonmatch.registration.pycpd_ref import pycpd_rigid
 from colonmatch.registration.settings import ScoreSettings, resolve_score_settings
 from colonmatch.registration.surface import Surface
 from colonmatch.transforms import apply_T
-from data_tools.synthetic.colon import cut_oc_view, extract_patches, synthetic_colon
+from tests.fixtures.synthetic.colon import cut_oc_view, extract_patches, synthetic_colon
 
 
 def scale_of(T: np.ndarray) -> np.ndarray:

@@ -14,7 +14,7 @@ from colonmatch.io.ply import read_ply
 from colonmatch.io.trajectory import read_tum
 from colonmatch.run.report import case_preset, write_report
 from colonmatch.scoring import load_score_dir, paper_figures
-from data_tools.synthetic.result_dir import make_result_dir
+from tests.fixtures.synthetic.result_dir import make_result_dir
 
 PAPER_SENTENCE = "The paper (rigid CPD, printed phantom)"
 

@@ -36,7 +36,7 @@ SAME = ("recon/poses.txt", "recon/cloud.ply", "crop/cloud.ply", "score/scores.cs
 
 @pytest.fixture(scope="module")
 def case(tmp_path_factory):
-    from data_tools.phantom import make_phantom
+    from colonmatch.phantom import make_phantom
 
     out = tmp_path_factory.mktemp("repro") / "case"
     make_phantom(out, seed=0, preset="paper", width=640, height=180, n_frames=16,

@@ -12,7 +12,7 @@ from colonmatch.errors import InputError
 
 @pytest.fixture(scope="module")
 def e2e_case(tmp_path_factory):
-    from data_tools.phantom import make_phantom
+    from colonmatch.phantom import make_phantom
 
     out = tmp_path_factory.mktemp("e2e") / "paper_e2e"
     make_phantom(out, seed=0, preset="paper", width=1280, height=360, n_frames=32, progress=False)

@@ -34,7 +34,7 @@ def test_cli_reports_a_collinear_cloud_and_writes_nothing(tmp_path, monkeypatch,
 
     from colonmatch.cli import main
     from colonmatch.ctc import write_patches
-    from data_tools.synthetic.colon import extract_patches, synthetic_colon
+    from tests.fixtures.synthetic.colon import extract_patches, synthetic_colon
 
     ctc = tmp_path / "ctc"
     ctc.mkdir()
@@ -65,7 +65,7 @@ def test_score_command_end_to_end(tmp_path):
     import open3d as o3d
 
     from colonmatch.ctc import PatchSet, write_patches
-    from data_tools.synthetic.colon import cut_oc_view, extract_patches, synthetic_colon
+    from tests.fixtures.synthetic.colon import cut_oc_view, extract_patches, synthetic_colon
 
     colon = synthetic_colon(3, length_mm=110.0, n_polyps=2)
     sp = extract_patches(colon, n_patches=30, radius_mm=15.0)

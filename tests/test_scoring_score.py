@@ -14,7 +14,7 @@ from colonmatch.registration.settings import ScoreSettings
 from colonmatch.scoring import score
 from colonmatch.scoring.score import validate_cloud
 from colonmatch.scoring.store import load_score_dir, load_summary, write_score_dir
-from data_tools.synthetic.colon import cut_oc_view, extract_patches, synthetic_colon
+from tests.fixtures.synthetic.colon import cut_oc_view, extract_patches, synthetic_colon
 
 FAST = ScoreSettings(progress=False)
 

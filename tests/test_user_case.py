@@ -1,6 +1,6 @@
 """A researcher's own case, end to end (issue 15's "done when").
 
-The case is built the way a user's would be (``data_tools.user_case``): the phantom's video
+The case is built the way a user's would be (``tests.fixtures.user_case``): the phantom's video
 re-encoded inside a scope processor's black frame with burnt-in text, an EM sensor's poses at
 100 Hz in metres with timestamps and a hand-eye transform, one DICOM folder holding a supine
 and a prone series, the polyps as a 3D Slicer point list (RAS), and no ground truth in the
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_exports import read_vtp
+from tests.test_exports import read_vtp
 
 pytestmark = pytest.mark.slow
 
@@ -33,7 +33,7 @@ def cm(*args, check: bool = True) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def user_case(sweep_case, tmp_path_factory):
-    from data_tools.user_case import make_user_case
+    from tests.fixtures.user_case import make_user_case
 
     root = tmp_path_factory.mktemp("user")
     truth = json.loads(make_user_case(sweep_case, root / "case").read_text(encoding="utf-8"))

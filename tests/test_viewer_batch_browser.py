@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from viewer.screenshot import (
+from tests.fixtures.screenshot import (
     VIEWPORT,
     heatmap_visible,
     scene_pixels,
@@ -29,9 +29,9 @@ def field(page, label: str):
 
 
 def test_batch_review_in_browser(browser, tmp_path):
-    from test_viewer_review import make_batch
+    from tests.test_viewer_review import make_batch
 
-    from viewer.app import serve
+    from colonmatch.viewer.app import serve
 
     root = make_batch(tmp_path / "batch")
     t0 = time.perf_counter()

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from viewer.screenshot import (
+from tests.fixtures.screenshot import (
     VIEWPORT,
     heatmap_visible,
     save_page,
@@ -34,8 +34,8 @@ def cloud_pixels(img: np.ndarray) -> int:
 
 
 def test_review_in_browser(browser, tmp_path):
-    from data_tools.synthetic.result_dir import make_result_dir
-    from viewer.app import serve
+    from colonmatch.viewer.app import serve
+    from tests.fixtures.synthetic.result_dir import make_result_dir
 
     res = make_result_dir(tmp_path / "result", n_patches=40)
     app = serve(res.root, port=0, block=False)
@@ -106,8 +106,8 @@ def test_review_in_browser(browser, tmp_path):
 @pytest.mark.slow
 def test_open_time_200k_vertices_370_patches(browser, tmp_path):
     """The issue's budget: a 370-patch result on a 200k-vertex mesh opens in under 5 s."""
-    from data_tools.synthetic.result_dir import make_result_dir
-    from viewer.app import serve
+    from colonmatch.viewer.app import serve
+    from tests.fixtures.synthetic.result_dir import make_result_dir
 
     res = make_result_dir(tmp_path / "big", n_patches=370, n_theta=400, n_len=500)
     assert res.n_vertices == 200_000
@@ -132,9 +132,9 @@ def test_open_time_200k_vertices_370_patches(browser, tmp_path):
 def test_token_url_connects_and_the_plain_url_does_not(browser, tmp_path):
     """viser's client carries ``--token`` to the WebSocket through ``?websocket=`` (reloads too);
     the page without it is refused."""
-    from data_tools.synthetic.result_dir import make_result_dir
-    from viewer.access import new_token
-    from viewer.app import serve
+    from colonmatch.viewer.access import new_token
+    from colonmatch.viewer.app import serve
+    from tests.fixtures.synthetic.result_dir import make_result_dir
 
     res = make_result_dir(tmp_path / "result", n_patches=20, n_theta=16, n_len=20)
     app = serve(res.root, port=0, block=False, token=new_token())
@@ -164,8 +164,8 @@ def test_a_page_of_another_origin_cannot_open_the_websocket(browser, tmp_path):
 
     import viser
 
-    from data_tools.synthetic.result_dir import make_result_dir
-    from viewer.app import serve
+    from colonmatch.viewer.app import serve
+    from tests.fixtures.synthetic.result_dir import make_result_dir
 
     res = make_result_dir(tmp_path / "result", n_patches=20, n_theta=16, n_len=20)
     app = serve(res.root, port=0, block=False)

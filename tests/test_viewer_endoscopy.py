@@ -16,7 +16,7 @@ import pytest
 from colonmatch.errors import InputError
 from colonmatch.io.intrinsics import Intrinsics
 from colonmatch.transforms import quat_to_R
-from viewer.endoscopy import (
+from colonmatch.viewer.endoscopy import (
     VirtualEndoscope,
     blend,
     depth_agreement,
@@ -105,7 +105,7 @@ def test_plane_at_known_distance_gives_its_depth_everywhere():
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = _rot([1, 0, 0], 0.3), [0.0, 0.0, 10.0]
     r2 = endo.render(T, K_SMALL, shading="flat")
-    from viewer.endoscopy import ray_directions
+    from colonmatch.viewer.endoscopy import ray_directions
 
     d = ray_directions(K_SMALL) @ T[:3, :3].T
     np.testing.assert_allclose(r2.depth_mm, (37.0 - 10.0) / d[..., 2], rtol=1e-4)
@@ -190,7 +190,7 @@ def phantom_run(sweep_case, tmp_path_factory):
     import shutil
 
     from colonmatch.run.pipeline import RunSettings, run_case
-    from viewer.data import load_result
+    from colonmatch.viewer.data import load_result
 
     # The result beside its case, so that run.json names it (../case) and the viewer reads
     # the case's video: a case elsewhere is recorded by name only.
@@ -204,7 +204,7 @@ def phantom_run(sweep_case, tmp_path_factory):
 @pytest.mark.slow
 def test_phantom_right_patch_lines_up_and_wrong_patches_do_not(phantom_run):
     from colonmatch.io.intrinsics import read_intrinsics
-    from viewer.endoscopy import FrameReader, load_sweep
+    from colonmatch.viewer.endoscopy import FrameReader, load_sweep
 
     case, out, data = phantom_run
     sweep = load_sweep(data)
@@ -248,7 +248,7 @@ def test_phantom_right_patch_lines_up_and_wrong_patches_do_not(phantom_run):
 
 @pytest.mark.slow
 def test_phantom_render_time_at_the_frame_size(phantom_run):
-    from viewer.endoscopy import load_sweep
+    from colonmatch.viewer.endoscopy import load_sweep
 
     _, _, data = phantom_run
     sweep = load_sweep(data)
@@ -265,9 +265,9 @@ def test_phantom_render_time_at_the_frame_size(phantom_run):
 
 
 def test_sweep_and_frames_of_a_result_folder(tmp_path):
-    from data_tools.synthetic.result_dir import make_result_dir
-    from viewer.data import load_result
-    from viewer.endoscopy import FrameReader, load_sweep
+    from colonmatch.viewer.data import load_result
+    from colonmatch.viewer.endoscopy import FrameReader, load_sweep
+    from tests.fixtures.synthetic.result_dir import make_result_dir
 
     data = load_result(make_result_dir(tmp_path / "result", n_patches=20, n_frames=6).root)
     sweep = load_sweep(data)

@@ -11,12 +11,12 @@ import cv2
 import numpy as np
 import pytest
 
-from data_tools.synthetic.result_dir import make_result_dir
+from tests.fixtures.synthetic.result_dir import make_result_dir
 
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    from viewer.app import serve
+    from colonmatch.viewer.app import serve
 
     res = make_result_dir(tmp_path_factory.mktemp("inspect") / "result", n_patches=40)
     a = serve(res.root, port=0, block=False)
@@ -25,7 +25,7 @@ def app(tmp_path_factory):
 
 
 def test_the_frame_slider_renders_that_frame_from_the_registered_camera(app):
-    from viewer.endoscopy import registered_camera
+    from colonmatch.viewer.endoscopy import registered_camera
 
     s = app.scope
     assert s is not None and s.frames is not None
@@ -90,7 +90,7 @@ def test_compare_colours_the_colon_by_the_sigma_ratio_of_two_methods(app):
 
 def test_residual_colours_follow_the_distance_to_the_wall(app):
     from colonmatch.transforms import apply_T
-    from viewer.residuals import ResidualScale
+    from colonmatch.viewer.residuals import ResidualScale
 
     sent = {}
     real = app.server.scene.add_point_cloud

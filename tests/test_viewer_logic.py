@@ -12,10 +12,10 @@ import pytest
 
 from colonmatch.errors import InputError
 from colonmatch.io.ply import read_ply
-from data_tools.synthetic.result_dir import make_result_dir, write_ply
-from viewer.colors import ColorScale, colormap_lut, default_range, patch_interpolation
-from viewer.data import find_result, load_result
-from viewer.glb import mesh_glb, read_glb_json, srgb_to_linear
+from colonmatch.viewer.colors import ColorScale, colormap_lut, default_range, patch_interpolation
+from colonmatch.viewer.data import find_result, load_result
+from colonmatch.viewer.glb import mesh_glb, read_glb_json, srgb_to_linear
+from tests.fixtures.synthetic.result_dir import make_result_dir, write_ply
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +25,7 @@ def result(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def app(result):
-    from viewer.app import serve
+    from colonmatch.viewer.app import serve
 
     a = serve(result.root, port=0, block=False)
     yield a
@@ -351,7 +351,7 @@ def test_frames_come_from_the_source_video_when_no_images(result, tmp_path):
                                                         source=str(video)))
     d = load_result(r)
     assert d.camera.frames == () and d.camera.video == video
-    from viewer.cameras import OcCameras
+    from colonmatch.viewer.cameras import OcCameras
 
     frames = OcCameras._video_frames(types.SimpleNamespace(
         data=d, _frustum_indices=lambda: np.arange(6)))

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from viewer.colors import NAN_RGB, colormap_lut
-from viewer.residuals import (
+from colonmatch.viewer.colors import NAN_RGB, colormap_lut
+from colonmatch.viewer.residuals import (
     RESIDUAL_CAP_MM,
     DivergingScale,
     ResidualScale,

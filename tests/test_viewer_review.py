@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from colonmatch.errors import InputError
-from data_tools.synthetic.result_dir import make_result_dir
+from tests.fixtures.synthetic.result_dir import make_result_dir
 
 # Two cases that differ (patch counts), so the case shown can be told apart.
 CASES = {"c0": 30, "c1": 36}
@@ -50,7 +50,7 @@ def result(tmp_path):
 
 def _review(result_root, decision="accept", **kw):
     from colonmatch.scoring.store import load_summary
-    from viewer.review import make_review
+    from colonmatch.viewer.review import make_review
 
     return make_review(load_summary(result_root / "score"), "cpd", decision, **kw)
 
@@ -59,7 +59,7 @@ def _review(result_root, decision="accept", **kw):
 
 def test_review_json_holds_the_verdict_who_and_when(result, monkeypatch):
     from colonmatch.scoring.store import load_summary
-    from viewer import review as rv
+    from colonmatch.viewer import review as rv
 
     written = []
     real = rv.json.dumps
@@ -93,7 +93,7 @@ def test_the_default_reviewer_is_the_login_name(result):
 
 
 def test_a_second_verdict_keeps_the_first(result):
-    from viewer.review import load_review, load_reviews, write_review
+    from colonmatch.viewer.review import load_review, load_reviews, write_review
 
     first = _review(result.root, "reject", comment="wrong fold", reviewer="alice")
     second = _review(result.root, "accept", reviewer="bob")
@@ -108,7 +108,7 @@ def test_a_second_verdict_keeps_the_first(result):
 @pytest.mark.parametrize("bad", ["{not json", '{"format": "other", "reviews": []}',
                                  '{"format": "colonmatch review", "reviews": [{"decision": "maybe"}]}'])
 def test_a_corrupt_review_json_is_named_and_never_overwritten(result, bad):
-    from viewer.review import load_reviews, set_aside, write_review
+    from colonmatch.viewer.review import load_reviews, set_aside, write_review
 
     path = result.root / "review.json"
     path.write_text(bad, encoding="utf-8")
@@ -126,7 +126,7 @@ def test_a_corrupt_review_json_is_named_and_never_overwritten(result, bad):
 
 
 def test_bad_decision_comment_or_reviewer_is_refused(result):
-    from viewer.review import MAX_COMMENT_CHARS
+    from colonmatch.viewer.review import MAX_COMMENT_CHARS
 
     with pytest.raises(InputError, match="valid: accept, reject, unsure"):
         _review(result.root, "maybe")
@@ -139,8 +139,8 @@ def test_bad_decision_comment_or_reviewer_is_refused(result):
 
 def test_review_panel_saves_and_shows_the_previous_review(tmp_path):
     """Through the single-case viewer: the GUI's Review folder as the app builds it."""
-    from viewer.app import serve
-    from viewer.review import load_review
+    from colonmatch.viewer.app import serve
+    from colonmatch.viewer.review import load_review
 
     res = make_result_dir(tmp_path / "result", n_patches=30, n_theta=24, n_len=30)
     app = serve(res.root, port=0, block=False)
@@ -180,8 +180,8 @@ def test_review_panel_saves_and_shows_the_previous_review(tmp_path):
 # ----- batch folders -----
 
 def test_load_batch_reads_cases_answers_and_reviews(tmp_path):
-    from viewer.batch import is_batch_dir, load_batch
-    from viewer.review import write_review
+    from colonmatch.viewer.batch import is_batch_dir, load_batch
+    from colonmatch.viewer.review import write_review
 
     root = make_batch(tmp_path / "batch")
     write_review(root / "cases" / "c1__gt", _review(root / "cases" / "c1__gt", "unsure"))
@@ -202,7 +202,7 @@ def test_load_batch_reads_cases_answers_and_reviews(tmp_path):
 
 
 def test_a_case_name_cannot_lead_outside_the_batch(tmp_path):
-    from viewer.batch import load_batch
+    from colonmatch.viewer.batch import load_batch
 
     root = make_batch(tmp_path / "batch", failed=None)
     make_result_dir(tmp_path / "elsewhere__gt", n_patches=20, n_theta=16, n_len=20)
@@ -216,9 +216,9 @@ def test_a_case_name_cannot_lead_outside_the_batch(tmp_path):
 
 
 def test_batch_browser_steps_through_cases_and_records_reviews(tmp_path):
-    from viewer.app import serve
-    from viewer.batch import BatchBrowser
-    from viewer.review import load_review
+    from colonmatch.viewer.app import serve
+    from colonmatch.viewer.batch import BatchBrowser
+    from colonmatch.viewer.review import load_review
 
     root = make_batch(tmp_path / "batch")
     b = serve(root, port=0, block=False)
@@ -254,7 +254,7 @@ def test_cli_view_names_the_batch(tmp_path, monkeypatch, capsys):
     import sys
 
     from colonmatch.cli import main
-    from viewer.batch import BatchBrowser
+    from colonmatch.viewer.batch import BatchBrowser
 
     root = make_batch(tmp_path / "batch")
     monkeypatch.setattr(BatchBrowser, "wait", lambda self: self.stop())
@@ -275,7 +275,7 @@ def test_a_review_of_an_older_answer_is_flagged(result):
     import viser
 
     from colonmatch.scoring.store import load_summary
-    from viewer.review import ReviewPanel, write_review
+    from colonmatch.viewer.review import ReviewPanel, write_review
 
     r = _review(result.root, reviewer="alice")
     write_review(result.root, dataclasses.replace(r, patch_id=r.patch_id + 1))

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from viewer.screenshot import heatmap_visible, scene_pixels, wait_for
+from tests.fixtures.screenshot import heatmap_visible, scene_pixels, wait_for
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -59,8 +59,8 @@ def panel_halves(page, frame_h: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_scope_and_ct_line_up_in_the_browser(browser, phantom_result, tmp_path):
-    from viewer.app import serve
-    from viewer.endoscopy import image_lineup
+    from colonmatch.viewer.app import serve
+    from colonmatch.viewer.endoscopy import image_lineup
 
     t0 = time.perf_counter()
     app = serve(phantom_result, port=0, block=False)

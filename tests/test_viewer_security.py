@@ -18,9 +18,9 @@ import pytest
 from colonmatch.errors import InputError
 from colonmatch.recon.record import load_recon_record, write_recon_record
 from colonmatch.scoring.store import RunRecord, write_run_record
-from data_tools.synthetic.result_dir import make_result_dir
-from viewer.access import AccessPolicy, normalise_origin
-from viewer.data import load_result
+from colonmatch.viewer.access import AccessPolicy, normalise_origin
+from colonmatch.viewer.data import load_result
+from tests.fixtures.synthetic.result_dir import make_result_dir
 
 TUNNEL = "http://localhost:9000"
 
@@ -32,7 +32,7 @@ def result(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def app(result):
-    from viewer.app import serve
+    from colonmatch.viewer.app import serve
 
     a = serve(result.root, port=0, block=False, allow_origins=[TUNNEL])
     yield a
@@ -84,7 +84,7 @@ def test_own_page_allowed_origin_and_non_browser_clients_get_the_scene(app, orig
 
 
 def test_token_is_carried_by_the_printed_url(result):
-    from viewer.app import serve
+    from colonmatch.viewer.app import serve
 
     a = serve(result.root, port=0, block=False, token="s3cret-Tok_en")
     try:
@@ -135,7 +135,7 @@ def test_viser_still_starts_its_websocket_through_the_hooked_call():
 def test_a_server_that_bypasses_the_hook_is_not_served(monkeypatch):
     import websockets.asyncio.server as ws_server
 
-    from viewer import access
+    from colonmatch.viewer import access
 
     access._install()
     monkeypatch.setattr(ws_server, "serve", access._original_serve)     # as if viser went round it
@@ -303,7 +303,7 @@ def test_bad_optional_file_is_a_note(result, tmp_path, damage, note):
 
 def test_notes_quoting_a_file_show_as_text_not_html(result, tmp_path):
     """Notes quote the files (a run.json's keys here), and viser renders raw HTML in markdown."""
-    from viewer.panels import plain_markdown
+    from colonmatch.viewer.panels import plain_markdown
 
     r = _copy(result, tmp_path)
     (r / "run.json").write_text(json.dumps({"<img src=x onerror=alert(1)>": 1, "[a](javascript:x)": 2}))

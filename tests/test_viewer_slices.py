@@ -11,8 +11,7 @@ import pytest
 
 from colonmatch.io.ct import CTVolume, write_ct, write_dicom_series
 from colonmatch.scoring.store import RunRecord, write_run_record
-from data_tools.synthetic.result_dir import make_result_dir
-from viewer.slices import (
+from colonmatch.viewer.slices import (
     PLANES,
     WINDOWS,
     CTSlices,
@@ -24,6 +23,7 @@ from viewer.slices import (
     read_result_ct,
     resolve_window,
 )
+from tests.fixtures.synthetic.result_dir import make_result_dir
 
 SIZE_MM, PX = 80.0, 256
 PITCH = SIZE_MM / PX                    # 0.3125 mm: 10 mm is 32 pixels

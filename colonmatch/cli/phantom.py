@@ -35,7 +35,7 @@ def phantom(
     overwrite: bool = overwrite_option(),
 ) -> None:
     """Generate a colon phantom: CT, printed wall (STL), painted-wall video, ground truth."""
-    from data_tools.phantom import make_phantom
+    from colonmatch.phantom import make_phantom
 
     overrides = _parse_size(size)
     if frames is not None:

@@ -31,8 +31,8 @@ def view(
     Only pages from the viewer's own address (and --allow-origin) may connect.
     """
     from colonmatch.errors import InputError
-    from viewer import serve
-    from viewer.access import new_token
+    from colonmatch.viewer import serve
+    from colonmatch.viewer.access import new_token
 
     if not 0 <= port <= 65535:
         raise InputError("--port", f"must be 0-65535 (0: any free port), got {port}")

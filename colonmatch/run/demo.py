@@ -28,7 +28,7 @@ def run_demo(out: str | Path = "demo_out", *, seed: int = 0, poses: str = "track
             (`run_case`).
     """
     from colonmatch.io.atomic import check_output
-    from data_tools.phantom import make_phantom
+    from colonmatch.phantom import make_phantom
 
     out = Path(out)
     for folder in (out / "case", out / "result"):   # both, before the phantom is made

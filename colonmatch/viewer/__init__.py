@@ -7,15 +7,20 @@ is the command line twin. The checks of a match against the CT work without a br
 ``write_review`` (a verdict into review.json).
 """
 
-from viewer.app import ViewerApp, serve
-from viewer.colors import ColorScale, Interpolation, default_range, patch_interpolation
-from viewer.data import Camera, MethodScores, ResultData, find_result, load_result
-from viewer.endoscopy import VirtualEndoscope, image_lineup, load_sweep, registered_camera
-from viewer.geometry import fly_to_pose, overview_camera
-from viewer.glb import mesh_glb
-from viewer.review import load_review, write_review
-from viewer.settings import ViewSettings
-from viewer.slices import CTSlices, read_result_ct
+from colonmatch.viewer.app import ViewerApp, serve
+from colonmatch.viewer.colors import ColorScale, Interpolation, default_range, patch_interpolation
+from colonmatch.viewer.data import Camera, MethodScores, ResultData, find_result, load_result
+from colonmatch.viewer.endoscopy import (
+    VirtualEndoscope,
+    image_lineup,
+    load_sweep,
+    registered_camera,
+)
+from colonmatch.viewer.geometry import fly_to_pose, overview_camera
+from colonmatch.viewer.glb import mesh_glb
+from colonmatch.viewer.review import load_review, write_review
+from colonmatch.viewer.settings import ViewSettings
+from colonmatch.viewer.slices import CTSlices, read_result_ct
 
 __all__ = [
     "CTSlices",

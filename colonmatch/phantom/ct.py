@@ -13,8 +13,8 @@ import numpy as np
 from scipy.special import ndtr
 
 from colonmatch.io.ct import CTVolume
-from data_tools.phantom.geometry import Colon
-from data_tools.phantom.settings import PhantomSettings
+from colonmatch.phantom.geometry import Colon
+from colonmatch.phantom.settings import PhantomSettings
 
 AIR_HU = -1000.0
 WALL_HU = 40.0

@@ -17,7 +17,7 @@ import html
 import numpy as np
 
 from colonmatch.registration.matcher import MatcherSettings
-from viewer.colors import NAN_RGB, ColorScale
+from colonmatch.viewer.colors import NAN_RGB, ColorScale
 
 __all__ = ["RESIDUAL_CAP_MM", "DivergingScale", "ResidualScale", "SurfaceDistance",
            "difference_scale", "point_residuals_mm", "sigma_difference"]

@@ -350,7 +350,7 @@ def find_ct(result_dir: str | Path, *, notes: list[str] | None = None
         optional input of the viewer).
     """
     from colonmatch.scoring.store import load_run_record
-    from viewer.data import Readable
+    from colonmatch.viewer.data import Readable
 
     root = _result_root(result_dir)
     roots, reasons, series = [root.resolve()], [], None

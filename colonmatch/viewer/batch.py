@@ -119,8 +119,8 @@ def load_batch(folder: str | Path) -> BatchData:
     Raises:
         InputError: naming results.csv when it is missing or not a batch table.
     """
-    from viewer.data import Readable
-    from viewer.review import load_review
+    from colonmatch.viewer.data import Readable
+    from colonmatch.viewer.review import load_review
 
     root = Path(folder)
     table = root / TABLE_FILE
@@ -162,7 +162,7 @@ def load_batch(folder: str | Path) -> BatchData:
 def table_markdown(batch: BatchData, current: str | None = None,
                    reviews: dict[str, str | None] | None = None) -> str:
     """The results table: a row per case, each method's verdict, the review; ▶ marks ``current``."""
-    from viewer.panels import plain_markdown as md
+    from colonmatch.viewer.panels import plain_markdown as md
 
     reviews = {c.key: c.review for c in batch.cases} if reviews is None else reviews
     methods = batch.methods
@@ -235,7 +235,7 @@ class BatchBrowser:
 
     @property
     def url(self) -> str:
-        from viewer.access import page_url
+        from colonmatch.viewer.access import page_url
 
         return page_url(self.server.get_host(), self.port, self.token)
 
@@ -297,7 +297,7 @@ class BatchBrowser:
 
     def wait(self) -> None:
         """Serve until interrupted (Ctrl-C), then stop the server."""
-        from viewer.access import wait_until_interrupted
+        from colonmatch.viewer.access import wait_until_interrupted
 
         wait_until_interrupted(self.stop)
 
@@ -327,7 +327,7 @@ class BatchBrowser:
 
 
 def md(text: str) -> str:
-    from viewer.panels import plain_markdown
+    from colonmatch.viewer.panels import plain_markdown
 
     return plain_markdown(text)
 

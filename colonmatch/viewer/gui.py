@@ -11,16 +11,16 @@ from collections.abc import Callable
 
 import numpy as np
 
-from viewer.colors import COLORMAPS, ColorScale
-from viewer.data import MethodScores, ResultData
-from viewer.panels import (
+from colonmatch.viewer.colors import COLORMAPS, ColorScale
+from colonmatch.viewer.data import MethodScores, ResultData
+from colonmatch.viewer.panels import (
     plain_markdown,
     polyp_table_markdown,
     ranked_label,
     selection_markdown,
     sigma_figure,
 )
-from viewer.settings import ViewSettings
+from colonmatch.viewer.settings import ViewSettings
 
 
 class ControlPanel:

@@ -12,11 +12,11 @@ import numpy as np
 from colonmatch.io.atomic import atomic_dir
 from colonmatch.io.intrinsics import Intrinsics, write_intrinsics
 from colonmatch.io.trajectory import write_tum
-from data_tools.phantom.geometry import Colon, make_colon, make_mesh
-from data_tools.phantom.render import LightSettings, Renderer, expose
-from data_tools.phantom.settings import PhantomSettings, preset_settings
-from data_tools.phantom.sweep import polyp_frame, sweep_poses, target_fold
-from data_tools.phantom.texture import make_texture
+from colonmatch.phantom.geometry import Colon, make_colon, make_mesh
+from colonmatch.phantom.render import LightSettings, Renderer, expose
+from colonmatch.phantom.settings import PhantomSettings, preset_settings
+from colonmatch.phantom.sweep import polyp_frame, sweep_poses, target_fold
+from colonmatch.phantom.texture import make_texture
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,7 +89,7 @@ def _check(s: PhantomSettings) -> None:
 
 def _write_ct(tmp: Path, colon: Colon, settings: PhantomSettings, bar):
     from colonmatch.io.ct import write_ct, write_dicom_series
-    from data_tools.phantom.ct import make_ct
+    from colonmatch.phantom.ct import make_ct
 
     bar.set_description("phantom: CT")
     bar.total += 1
@@ -118,7 +118,7 @@ def field_rows(settings: PhantomSettings) -> tuple[np.ndarray, np.ndarray | None
 
 
 def _write_video(tmp: Path, colon: Colon, mesh, settings: PhantomSettings, K: Intrinsics, bar):
-    from data_tools.video import h264_writer
+    from colonmatch.io.video import h264_writer
 
     texture = make_texture(colon.length_mm, float(colon.radius_knots_mm.mean()), settings.seed)
     light = LightSettings()

@@ -53,7 +53,7 @@ def registered_camera(T_ct_oc: np.ndarray, T_oc_cam: np.ndarray) -> np.ndarray:
         T_oc_cam: (4, 4) camera → OC world (TUM ``T_world_cam``); its rotation may carry a
             scale too (it is removed the same way).
     """
-    from viewer.geometry import rotation_and_scale
+    from colonmatch.viewer.geometry import rotation_and_scale
 
     T_ct_oc = np.asarray(T_ct_oc, float)
     T_oc_cam = np.asarray(T_oc_cam, float)
@@ -127,7 +127,7 @@ def ray_directions(intrinsics: Intrinsics) -> np.ndarray:
 class Headlight:
     """The scope's light and camera response, as the phantom's video was rendered.
 
-    The defaults are ``data_tools/phantom/render.py``'s ``LightSettings`` and ``expose``
+    The defaults are ``colonmatch/phantom/render.py``'s ``LightSettings`` and ``expose``
     (kept in step by hand: the viewer does not import the phantom): the light at the tip,
     irradiance ∝ cos(incidence) / d² · cos(off-axis)^``falloff_power``, vignetting
     1 − ``vignetting``·r² (r = 1 at the frame's left and right edges), an automatic gain that
@@ -401,7 +401,7 @@ def load_sweep(result) -> Sweep:
     from colonmatch.io.trajectory import read_tum
     from colonmatch.recon.frames import processed_intrinsics
     from colonmatch.recon.record import load_recon_record
-    from viewer.data import Readable, case_dir, find_result
+    from colonmatch.viewer.data import Readable, case_dir, find_result
 
     root = getattr(result, "root", result)
     paths = find_result(root)

@@ -41,7 +41,7 @@ _write_lock = threading.Lock()     # two tabs clicking at once append in turn, n
 
 def _now_utc() -> str:
     """ISO 8601 UTC to the second, e.g. ``2026-12-01T14:02:11Z``."""
-    now = datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0)
+    now = datetime.datetime.now(datetime.UTC).replace(microsecond=0)
     return now.isoformat().replace("+00:00", "Z")
 
 
@@ -108,7 +108,7 @@ class Review:
 
 def review_path(result_dir: str | Path) -> Path:
     """``review.json`` of a result folder (or of its score folder: the one beside it)."""
-    from viewer.data import find_result
+    from colonmatch.viewer.data import find_result
 
     return find_result(result_dir).result_dir / REVIEW_FILE
 
@@ -119,7 +119,7 @@ def review_summary(result_dir: str | Path, computed: dict | None = None) -> dict
     scores.csv the same way) stands in where summary.json is missing, unreadable or older
     than verdicts."""
     from colonmatch.scoring.store import load_summary
-    from viewer.data import find_result
+    from colonmatch.viewer.data import find_result
 
     try:
         stored = load_summary(find_result(result_dir).score)
@@ -309,6 +309,6 @@ class ReviewPanel:
 
 def _md(text: str) -> str:
     """Text shown as itself in markdown (no links, emphasis or HTML from what was typed)."""
-    from viewer.panels import plain_markdown
+    from colonmatch.viewer.panels import plain_markdown
 
     return plain_markdown(text)

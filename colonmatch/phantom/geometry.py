@@ -13,7 +13,7 @@ import dataclasses
 
 import numpy as np
 
-from data_tools.phantom.settings import PhantomSettings
+from colonmatch.phantom.settings import PhantomSettings
 
 
 @dataclasses.dataclass(frozen=True)

@@ -13,8 +13,8 @@ import dataclasses
 import numpy as np
 
 from colonmatch.io.intrinsics import Intrinsics
-from data_tools.phantom.geometry import WallMesh
-from data_tools.phantom.texture import Texture
+from colonmatch.phantom.geometry import WallMesh
+from colonmatch.phantom.texture import Texture
 
 
 @dataclasses.dataclass(frozen=True)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from colonmatch.phantom.geometry import Colon
+from colonmatch.phantom.settings import PhantomSettings
 from colonmatch.transforms import look_at
-from data_tools.phantom.geometry import Colon
-from data_tools.phantom.settings import PhantomSettings
 
 
 def polyp_frame(colon: Colon, index: int):

@@ -19,7 +19,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from viewer.endoscopy import (
+from colonmatch.viewer.endoscopy import (
     FrameReader,
     Sweep,
     VirtualEndoscope,
@@ -193,7 +193,7 @@ class CTPanel:
 
     def update(self, center_mm: np.ndarray, *, patch_points_mm: np.ndarray | None,
                oc_points_mm: np.ndarray | None, oc_colors: np.ndarray | None) -> None:
-        from viewer.slices import overlay, resolve_window
+        from colonmatch.viewer.slices import overlay, resolve_window
 
         w = resolve_window(self.window.value)
         imgs = self.slices.render(center_mm, window=w, size_mm=self.size_mm, px=self.px)

@@ -17,16 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
-from viewer.access import AccessPolicy, guarded_server, page_url, wait_until_interrupted
-from viewer.batch import BatchBrowser, is_batch_dir, load_batch
-from viewer.cameras import OcCameras
-from viewer.colors import ColorScale, default_range, patch_interpolation
-from viewer.data import MethodScores, ResultData, load_result
-from viewer.geometry import fly_to_pose
-from viewer.gui import ControlPanel
-from viewer.picking import MeshPicker
-from viewer.scene import ColonScene
-from viewer.settings import ViewSettings
+from colonmatch.viewer.access import AccessPolicy, guarded_server, page_url, wait_until_interrupted
+from colonmatch.viewer.batch import BatchBrowser, is_batch_dir, load_batch
+from colonmatch.viewer.cameras import OcCameras
+from colonmatch.viewer.colors import ColorScale, default_range, patch_interpolation
+from colonmatch.viewer.data import MethodScores, ResultData, load_result
+from colonmatch.viewer.geometry import fly_to_pose
+from colonmatch.viewer.gui import ControlPanel
+from colonmatch.viewer.picking import MeshPicker
+from colonmatch.viewer.scene import ColonScene
+from colonmatch.viewer.settings import ViewSettings
 
 
 class ViewerApp:
@@ -70,7 +70,7 @@ class ViewerApp:
         self._frustums, self._frames_drawn = self.cameras.handles, self.cameras.frames_drawn
         self.refresh()
         # The reviewer's verdict on the answer, saved to review.json (viewer.review).
-        from viewer.review import ReviewPanel, review_summary
+        from colonmatch.viewer.review import ReviewPanel, review_summary
 
         self.review = ReviewPanel(server.gui, data.root, review_summary(data.root, data.summary),
                                   method=self.method)
@@ -220,7 +220,7 @@ class ViewerApp:
             self.scene.show_heatmap(self.vertex_colors())
             self.gui.show_legend(self.scores, self.scale)
             return
-        from viewer.residuals import difference_scale, sigma_difference
+        from colonmatch.viewer.residuals import difference_scale, sigma_difference
 
         diff = sigma_difference(self.scores.sigma, self.data.method(other).sigma)
         scale = difference_scale(diff, names=(self.method, other))
@@ -231,7 +231,7 @@ class ViewerApp:
         m, k = self.scores, self.selected
         colour_by = None
         if self.gui.residual_colours.value:
-            from viewer.residuals import ResidualScale
+            from colonmatch.viewer.residuals import ResidualScale
 
             colour_by = lambda p: ResidualScale().rgb(self._surface_distance(p))  # noqa: E731
         self.scene.show_selection(k, m.T_ct_oc[k] if m.T_ct_oc is not None else None,
@@ -245,9 +245,9 @@ class ViewerApp:
     def _add_inspect_panels(self, gui) -> None:
         """The scope-vs-CT and CT-slice folders, when the result has what they need."""
         from colonmatch.errors import InputError
-        from viewer.endoscopy import FrameReader, VirtualEndoscope, load_sweep
-        from viewer.inspect_panels import CTPanel, ScopePanel
-        from viewer.slices import WINDOWS, CTSlices, read_result_ct
+        from colonmatch.viewer.endoscopy import FrameReader, VirtualEndoscope, load_sweep
+        from colonmatch.viewer.inspect_panels import CTPanel, ScopePanel
+        from colonmatch.viewer.slices import WINDOWS, CTSlices, read_result_ct
 
         d = self.data
         try:
@@ -265,14 +265,14 @@ class ViewerApp:
         if ct is not None:
             self.ct = CTPanel(gui, CTSlices(ct), tuple(WINDOWS))
         if self.panel_notes:
-            from viewer.panels import plain_markdown
+            from colonmatch.viewer.panels import plain_markdown
 
             with gui.add_folder("Not shown", expand_by_default=False):
                 gui.add_markdown("\n".join(f"- {plain_markdown(n)}" for n in self.panel_notes))
 
     def _surface_distance(self, points_ct: np.ndarray) -> np.ndarray:
         if getattr(self, "_distance", None) is None:
-            from viewer.residuals import SurfaceDistance
+            from colonmatch.viewer.residuals import SurfaceDistance
 
             self._distance = SurfaceDistance(self.data.vertices, self.data.faces)
         return self._distance(points_ct)
@@ -292,7 +292,7 @@ class ViewerApp:
         points = colours = None
         if d.cloud_oc is not None and m.T_ct_oc is not None:
             from colonmatch.transforms import apply_T
-            from viewer.residuals import ResidualScale
+            from colonmatch.viewer.residuals import ResidualScale
 
             points = apply_T(m.T_ct_oc[k], d.cloud_oc)
             colours = ResidualScale().rgb(self._surface_distance(points))
@@ -302,7 +302,7 @@ class ViewerApp:
     def _patch_points(self, k: int) -> np.ndarray | None:
         if getattr(self, "_patches", None) is None:
             from colonmatch.ctc import load_patches
-            from viewer.data import find_result
+            from colonmatch.viewer.data import find_result
 
             try:
                 self._patches = load_patches(find_result(self.data.root).ctc)
@@ -318,7 +318,7 @@ class ViewerApp:
                                       save_immediately=True)
 
     def _send_view_png(self, client) -> None:
-        from viewer.inspect_panels import png_bytes
+        from colonmatch.viewer.inspect_panels import png_bytes
 
         img = client.get_render(height=720, width=1280, transport_format="png")
         client.send_file_download("colonmatch_view.png", png_bytes(np.asarray(img)[..., :3]),

@@ -12,9 +12,9 @@ import threading
 import numpy as np
 
 from colonmatch.transforms import R_to_quat
-from viewer.data import ResultData
-from viewer.geometry import frustum_unit, rotation_and_scale
-from viewer.settings import ViewSettings
+from colonmatch.viewer.data import ResultData
+from colonmatch.viewer.geometry import frustum_unit, rotation_and_scale
+from colonmatch.viewer.settings import ViewSettings
 
 
 class OcCameras:

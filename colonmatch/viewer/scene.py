@@ -11,10 +11,10 @@ from collections.abc import Callable
 import numpy as np
 
 from colonmatch.transforms import apply_T
-from viewer.data import MethodScores, ResultData
-from viewer.geometry import icosphere, overview_camera
-from viewer.glb import mesh_glb
-from viewer.settings import ViewSettings
+from colonmatch.viewer.data import MethodScores, ResultData
+from colonmatch.viewer.geometry import icosphere, overview_camera
+from colonmatch.viewer.glb import mesh_glb
+from colonmatch.viewer.settings import ViewSettings
 
 MARKER_RGB = {"polyp": (230, 40, 40), "fold": (120, 170, 255), "wall": (235, 235, 235)}
 BEST_RGB, TRUE_RGB, SELECTED_RGB, CLOUD_RGB = (255, 190, 0), (40, 200, 80), (0, 220, 255), (255, 120, 60)

@@ -7,7 +7,7 @@ import re
 
 import numpy as np
 
-from viewer.data import MethodScores, ResultData
+from colonmatch.viewer.data import MethodScores, ResultData
 
 
 def plain_markdown(text: str) -> str:
