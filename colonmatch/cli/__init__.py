@@ -11,30 +11,8 @@ import sys
 
 import typer
 
+from colonmatch.cli.app import app
 from colonmatch.errors import InputError
-
-app = typer.Typer(
-    name="colonmatch",
-    help="Match polyps seen in optical colonoscopy to CT colonography (Roth et al., SPIE 2014).",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-)
-
-
-def _version(value: bool) -> None:
-    if value:
-        from colonmatch import __version__
-
-        typer.echo(f"colonmatch {__version__}")
-        raise typer.Exit()
-
-
-@app.callback()
-def _root(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
-                                       help="Print the version and exit.")) -> None:
-    """Match polyps seen in optical colonoscopy to CT colonography (Roth et al., SPIE 2014)."""
-
 
 def _register() -> None:
     from colonmatch.cli import calibrate, crop, ctc, phantom, reconstruct, run, score, view  # noqa: F401

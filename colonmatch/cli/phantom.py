@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from colonmatch.cli import app
+from colonmatch.cli.app import app
 from colonmatch.cli.options import overwrite_option
 from colonmatch.errors import InputError
 
