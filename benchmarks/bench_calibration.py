@@ -26,7 +26,8 @@ BINS = (0.0, 0.5, 0.7, 0.9, 0.97, 1.0)
 def collect(batch_dir: Path, cases_in: Path, poses: str,
             methods: list[str]) -> dict[str, list[tuple]]:
     """method → [(case, x, right, polyp view?, verdict polyp)] of the finished cases."""
-    from colonmatch.scoring import load_run_record, load_score_dir, target_polyp
+    from colonmatch.run.record import load_run_record
+    from colonmatch.scoring import load_score_dir, target_polyp
     from colonmatch.scoring.answers import verdict
 
     out = defaultdict(list)

@@ -1,6 +1,6 @@
 """Benchmark: a 512 x 512 x 400 CT to 370 patches (time, peak memory); phantom accuracy.
 
-Issue 3 asks for under 30 s and under 4 GB peak on 2 cores. The CT is synthetic but sized and
+The targets are under 30 s and under 4 GB peak on 2 cores. The CT is synthetic but sized and
 shaped like an abdominal CTC scan: 0.7 x 0.7 x 1.0 mm voxels, a body ellipse with air around
 it and -3024 HU outside the scan circle, a distended colon (a ring of 22 mm radius with
 haustral folds, about 1 l), two lung bases cut by the top slice and bowel-gas bubbles. The run
@@ -153,7 +153,7 @@ def _mesh_area(V: np.ndarray, F: np.ndarray) -> float:
 
 
 def phantom_figures(case: Path, out: Path) -> None:
-    """Run the stage on a phantom case and print what issue 3's Done-when asks for."""
+    """Run the stage on a phantom case and print the figures its targets are stated in."""
     import open3d as o3d
     from scipy.spatial import cKDTree
 
@@ -181,7 +181,7 @@ def phantom_figures(case: Path, out: Path) -> None:
     for name, pts in (("vertices", V), ("per area", _area_samples(V, F, 200_000, np.random.default_rng(1)))):
         d = scene.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy()
         print(f"  surface to phantom.stl ({name}): median {np.median(d):.3f} mm, p95 "
-              f"{np.percentile(d, 95):.3f} mm, max {d.max():.3f} mm   [issue 3: < 0.1, < 0.3]")
+              f"{np.percentile(d, 95):.3f} mm, max {d.max():.3f} mm   [target: < 0.1, < 0.3]")
     # The closed wall's volume by the divergence theorem (a triangle soup is enough).
     tri = np.asarray(true_wall.vertices)[np.asarray(true_wall.triangles)]
     true_ml = abs(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum()) / 6000.0
@@ -241,7 +241,7 @@ def main() -> None:
         sys.exit(proc.stderr)
     r = json.loads(proc.stdout.strip().splitlines()[-1])
     print(f"CTC 512x512x400 -> {r['patches']} patches: {r['wall_s']:.1f} s wall (imports included), "
-          f"peak RSS {r['peak_rss_mb'] / 1024:.2f} GB   [issue 3: < 30 s, < 4 GB]; "
+          f"peak RSS {r['peak_rss_mb'] / 1024:.2f} GB   [target: < 30 s, < 4 GB]; "
           f"CPU {r['cpu_s']:.1f} s (a shared machine stretches wall time, not CPU time)")
     print("  steps: " + ", ".join(f"{k} {v:.1f} s" for k, v in r["timings_s"].items()))
     print(f"  lumen {r['lumen_ml']:.0f} ml, wall {r['area_cm2']:.0f} cm^2, {r['triangles']} triangles, "

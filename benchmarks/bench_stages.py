@@ -2,7 +2,7 @@
 
 Two cases: the `paper` phantom (as `make demo` makes it: 1920×540 interlaced, 48 frames;
 ``--size 960x270 --frames 32`` is faster) and a small progressive `random` phantom (476×476,
-10 frames: the issue's 475×475, made even). Each is reconstructed with ground-truth poses
+10 frames: 475×475 made even). Each is reconstructed with ground-truth poses
 (metric: no method changes scale) and with tracked ones (free scale). The stages run as
 `run_case` runs them; the reconstruction is one `reconstruct` call, whose `timings_s` give
 the walls of frames / tracking / plane sweep / fusion, while the CPU of each is summed over
@@ -27,7 +27,7 @@ from unittest import mock
 
 from bench_planesweep import bench_stereobm
 
-from colonmatch.run.pipeline import RUN_METHODS
+from colonmatch.run.settings import RUN_METHODS
 
 TARGETS = {"matcher": 20.0, "icp-point": 10.0, "icp-plane": 10.0, "gicp": 10.0}   # seconds
 CASES = {"paper": dict(preset="paper", seed=0),
@@ -79,6 +79,7 @@ def run_poses(case, out: Path, ctc, mode: str, methods) -> tuple[list, float, fl
     import numpy as np
 
     import colonmatch.recon.pipeline as pipeline
+    import colonmatch.recon.stages as recon_stages
     from colonmatch.io.ply import read_ply, to_triangle_mesh
     from colonmatch.recon import ReconSettings, reconstruct
     from colonmatch.recon.crop import crop_view
@@ -91,12 +92,14 @@ def run_poses(case, out: Path, ctc, mode: str, methods) -> tuple[list, float, fl
     # A progressive case as `colonmatch reconstruct --progressive` takes it: full frames, half size.
     progressive = not json.loads((case.root / "phantom.json").read_text(encoding="utf-8"))["interlaced"]
     frames = FrameSettings(upper_field=False, scale=(0.5, 0.5)) if progressive else FrameSettings()
-    stages = {"load_frames": "frames", "track_camera": "tracking", "_read_poses": "tracking",
-              "check_parallax": "tracking", "estimate_depth_range": "depth range",
-              "sweep_operands": "plane sweep", "plane_sweep": "plane sweep",
-              "fuse_depth_maps": "fusion"}
+    stages = {"load_frames": "frames", "_given_poses": "tracking", "check_parallax": "tracking",
+              "estimate_depth_range": "depth range", "fuse_depth_maps": "fusion"}
+    # The stateful stages (recon.stages: the tracker, the plane sweep) call their own.
+    stateful = {"track_camera": "tracking", "sweep_operands": "plane sweep",
+                "plane_sweep": "plane sweep"}
     metric = mode == "gt"
-    with probe.patched(pipeline, stages), probe("reconstruct"):
+    with (probe.patched(pipeline, stages), probe.patched(recon_stages, stateful),
+          probe("reconstruct")):
         recon = reconstruct(case.frames, case.intrinsics, out / "recon",
                             poses=case.poses if metric else None,
                             settings=ReconSettings(frames=frames), overwrite=True)

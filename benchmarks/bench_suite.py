@@ -1,7 +1,7 @@
 """The benchmark suite: random phantoms, every method, ground-truth and tracked poses.
 
     python benchmarks/bench_suite.py --n 30 --out bench_out [--size 1280x360 --frames 32]
-                                     [--poses gt track] [--negatives 3] [--workers 1]
+                                     [--poses gt track] [--negatives 3] [--processes 1]
                                      [--rescore matcher]
 
 Generates (or reuses) ``n`` random phantoms with a sweep at one of their polyps, plus
@@ -42,7 +42,8 @@ def make_cases(out: Path, n: int, negatives: int, size: str, frames: int) -> lis
 
 
 def summarise(table: Path, batch_dir: Path) -> None:
-    from colonmatch.scoring import load_run_record, load_summary
+    from colonmatch.run.record import load_run_record
+    from colonmatch.scoring import load_summary
 
     rows = list(csv.DictReader(open(table)))
     ok = [r for r in rows if r["status"] == "ok"]
@@ -94,7 +95,7 @@ def summarise(table: Path, batch_dir: Path) -> None:
 
 def main() -> None:
     from colonmatch.run.batch import run_batch
-    from colonmatch.run.pipeline import RUN_METHODS
+    from colonmatch.run.settings import RUN_METHODS
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=30)
@@ -104,12 +105,12 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=32)
     ap.add_argument("--poses", nargs="+", default=["gt", "track"])
     ap.add_argument("--methods", nargs="+", default=list(RUN_METHODS))
-    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--processes", type=int, default=1)
     ap.add_argument("--rescore", nargs="*", default=[], help="methods to score again in finished cases")
     args = ap.parse_args()
     cases = make_cases(args.out, args.n, args.negatives, args.size, args.frames)
     t = time.perf_counter()
-    r = run_batch(cases, args.out / "batch", poses=args.poses, methods=args.methods, workers=args.workers,
+    r = run_batch(cases, args.out / "batch", poses=args.poses, methods=args.methods, processes=args.processes,
                   rescore=args.rescore)
     print(f"batch: {r.n_done} run, {r.n_skipped} reused, {r.n_failed} failed, {time.perf_counter() - t:.0f} s")
     summarise(r.table, args.out / "batch")

@@ -119,7 +119,7 @@ def _write_images(fr: Frames, work: Path, use_masks: bool) -> tuple[Path, Path |
     for i, g in enumerate(fr.gray):
         cv2.imwrite(str(images / f"{i:06d}.png"), g)
         if use_masks:       # COLMAP drops features where the mask is 0
-            cv2.imwrite(str(masks / f"{i:06d}.png.png"), np.where(fr.specular[i], 0, 255)
+            cv2.imwrite(str(masks / f"{i:06d}.png.png"), np.where(fr.invalid[i], 0, 255)
                         .astype(np.uint8))
     return images, masks if use_masks else None
 

@@ -122,7 +122,7 @@ def child(task: str, folder: Path) -> None:
     if task == "stream":
         fr = load_frames(video, k, settings=dataclasses.replace(progressive, step=FPS))
         info = {"kept": len(fr), "first": int(fr.indices[0]), "last": int(fr.indices[-1]),
-                "processed_mb": (fr.gray.nbytes + fr.specular.nbytes) / 2**20,
+                "processed_mb": (fr.gray.nbytes + fr.invalid.nbytes) / 2**20,
                 "mask": fr.mask.summary()}
     else:
         settings = ReconSettings(frames=dataclasses.replace(progressive, start=WINDOW[0],

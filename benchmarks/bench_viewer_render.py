@@ -42,8 +42,10 @@ def main() -> None:
 
 
 def run(root: Path, repeats: int) -> None:
+    from colonmatch.ctc.mesh import ColonMesh
+    from colonmatch.transforms import registered_camera
     from colonmatch.viewer.data import load_result
-    from colonmatch.viewer.endoscopy import VirtualEndoscope, registered_camera
+    from colonmatch.viewer.endoscopy import VirtualEndoscope
 
     data = load_result(root)
     if data.camera is None:
@@ -54,22 +56,22 @@ def run(root: Path, repeats: int) -> None:
     j = len(data.camera.T_oc_cam) // 2
     T = registered_camera(m.T_ct_oc[m.best], data.camera.T_oc_cam[j])
     t0 = time.perf_counter()
-    endo = VirtualEndoscope(data.vertices, data.faces, data.vertex_normals)
+    endo = VirtualEndoscope(ColonMesh(data.vertices, data.faces, data.vertex_normals))
     fov = data.camera.fov_y or np.radians(60)
-    endo.cast(T, _pinhole(32, 18, fov))            # Open3D builds its BVH on the first cast
+    endo.render(T, _pinhole(32, 18, fov))          # Open3D builds its BVH on the first cast
     print(f"mesh: {len(data.vertices)} vertices, {len(data.faces)} faces; scene and BVH built "
           f"in {(time.perf_counter() - t0) * 1e3:.0f} ms")
     for w, h in SIZES:
         k = _pinhole(w, h, fov)
         r = endo.render(T, k)                      # warm: rays cached, first-call costs paid
         rays = _rays(endo, T, k)
-        endo.scene.cast_rays(rays)
+        endo.mesh.scene.cast_rays(rays)
         t_render, t_cast = [], []
         for _ in range(repeats):                   # interleaved: both see the same load
             t0 = time.perf_counter()
             endo.render(T, k)
             t1 = time.perf_counter()
-            endo.scene.cast_rays(rays)
+            endo.mesh.scene.cast_rays(rays)
             t_cast.append(time.perf_counter() - t1)
             t_render.append(t1 - t0)
         render_ms, cast_ms = np.median(t_render) * 1e3, np.median(t_cast) * 1e3
@@ -88,7 +90,7 @@ def _rays(endo, T: np.ndarray, k):
     """The (H·W, 6) Open3D tensor of the rays ``render`` casts (origin, direction)."""
     import open3d as o3d
 
-    d = endo.rays(k) @ np.asarray(T, np.float32)[:3, :3].T
+    d = endo.renderer.rays(k).reshape(-1, 3) @ np.asarray(T, np.float32)[:3, :3].T
     o = np.broadcast_to(np.asarray(T, np.float32)[:3, 3], d.shape)
     return o3d.core.Tensor.from_numpy(np.ascontiguousarray(np.concatenate([o, d], 1), np.float32))
 

@@ -8,7 +8,10 @@ Every command has a Python twin here, imported lazily so that ``import colonmatc
 - :func:`score` / :func:`score_to_dir` (``colonmatch score``): σ of every patch and method.
 - :func:`run_case` (``colonmatch run``), :func:`run_demo` (``colonmatch demo``),
   :func:`run_batch` (``colonmatch batch``).
-- :func:`load_score_dir`, :func:`load_summary` read a score folder back.
+- Records that load back: :func:`load_score_dir`, :func:`load_summary` (a score folder),
+  :func:`load_run_record` (``run.json``: ``run_case(case, out,
+  settings=load_run_record(old).settings)`` reruns a result), :func:`load_ctc_record`
+  (``ctc.json``).
 - :func:`calibrate` (``colonmatch calibrate``): checkerboard images or video → intrinsics.
 - :func:`write_exports`: σ on the colon (.vtp), the registered OC cloud, ITK .tfm, Slicer
   markups of the candidates (``colonmatch score`` writes them in ``score/slicer/``).
@@ -32,6 +35,7 @@ _EXPORTS = {
     "CropSettings": "colonmatch.recon.crop",
     "score": "colonmatch.scoring", "score_to_dir": "colonmatch.scoring",
     "load_score_dir": "colonmatch.scoring", "load_summary": "colonmatch.scoring",
+    "load_run_record": "colonmatch.run.record", "load_ctc_record": "colonmatch.ctc",
     "ScoreSettings": "colonmatch.registration.settings",
     "resolve_score_settings": "colonmatch.registration.settings",
     "run_case": "colonmatch.run", "RunSettings": "colonmatch.run", "run_demo": "colonmatch.run.demo",
@@ -39,9 +43,9 @@ _EXPORTS = {
     "read_ct": "colonmatch.io.ct", "read_tum": "colonmatch.io", "write_tum": "colonmatch.io",
     "read_intrinsics": "colonmatch.io", "Intrinsics": "colonmatch.io", "InputError": "colonmatch.errors",
     "calibrate": "colonmatch.calib", "write_exports": "colonmatch.scoring.exports",
-    "list_series": "colonmatch.io.ct", "PoseSource": "colonmatch.io.poses",
+    "list_series": "colonmatch.io.dicom", "PoseSource": "colonmatch.io.poses",
     "poses_for_frames": "colonmatch.io.poses", "read_markups": "colonmatch.io.markups",
-    "write_markups": "colonmatch.io.markups", "iter_raw_frames": "colonmatch.recon.frames",
+    "write_markups": "colonmatch.io.markups", "iter_raw_frames": "colonmatch.io.video",
 }
 __all__ = sorted(_EXPORTS)
 

@@ -139,7 +139,7 @@ def calibrate(source: str | Path, *, board: tuple[int, int] | str, square_mm: fl
 
     Args:
         source: an image folder (natural order) or a video file
-            (:func:`colonmatch.recon.frames.iter_raw_frames`).
+            (:func:`colonmatch.io.video.iter_raw_frames`).
         board, square_mm, model, step, max_views, min_views: :class:`CalibSettings`.
         on_frame: called with (frame index, board found) after each frame searched.
 
@@ -175,28 +175,18 @@ def _too_few(n_found: int, n_frames: int, s: CalibSettings) -> str:
             "a wrong --board finds no board at all")
 
 
-def _to_gray8(img: np.ndarray) -> np.ndarray:
-    import cv2
-
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
-    if img.dtype != np.uint8:
-        img = cv2.convertScaleAbs(img, alpha=255.0 / max(float(img.max()), 1.0))
-    return img
-
-
 def _find_corners(source, s: CalibSettings, on_frame) -> tuple[list, int, tuple[int, int]]:
     """[(frame index, (M, 2) corners px)], frames searched, (width, height)."""
     import cv2
 
-    from colonmatch.recon.frames import iter_raw_frames
+    from colonmatch.io.video import iter_raw_frames, to_gray8
 
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
     found, n, size = [], 0, None
     for frame in iter_raw_frames(source, step=s.step):
         n += 1
-        gray = _to_gray8(frame.image)
+        gray = to_gray8(frame.image)
         size = (gray.shape[1], gray.shape[0])
         ok, corners = cv2.findChessboardCorners(gray, s.board, flags=flags)
         if ok:
@@ -263,22 +253,16 @@ def _fit(corners: list[np.ndarray], size: tuple[int, int], s: CalibSettings,
 
 def check_out_file(out: str | Path, *, inputs=(), overwrite: bool = False) -> None:
     """Raise InputError unless the file ``out`` may be written: a ``.json`` name, not a folder,
-    not an input and not inside an input folder, and not existing unless ``overwrite``."""
+    not an input and not inside an input folder (:func:`colonmatch.io.atomic.check_not_input`),
+    and not existing unless ``overwrite``."""
+    from colonmatch.io.atomic import check_not_input
+
     out = Path(out)
     if out.suffix.lower() != ".json":
         raise InputError(out, "--out must name a .json file (the intrinsics JSON)")
     if out.is_dir():
         raise InputError(out, "is a folder; --out names the file to write, e.g. intrinsics.json")
-    target = out.resolve()
-    for given in inputs:
-        if given is None:
-            continue
-        inp = Path(given).resolve()
-        if target == inp:
-            raise InputError(out, f"is the input {given}; choose another --out")
-        if inp.is_dir() and inp in target.parents:
-            raise InputError(out, f"lies inside the input folder {given}, which is being "
-                             "read; choose another --out")
+    check_not_input(out, inputs)
     if out.exists() and not overwrite:
         raise InputError(out, "exists (pass --overwrite to replace it)")
 

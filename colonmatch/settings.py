@@ -66,17 +66,29 @@ def from_json(cls: type[T], text: str, *, source: str | Path = "settings") -> T:
 def read_json(cls: type[T], path: str | Path, *, key: str | None = None) -> T:
     """``cls`` from the JSON file ``path`` (or from its member ``key``)."""
     path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(path, "missing") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(path, f"unreadable JSON ({exc})") from None
+    data = load_json(path)
     if key is not None:
         if not isinstance(data, dict) or key not in data:
             raise InputError(path, f"has no {key!r} member")
         data = data[key]
     return from_dict(cls, data, source=path)
+
+
+def load_json(path: str | Path) -> Any:
+    """The JSON value in the file ``path``.
+
+    Raises:
+        InputError: naming the file when it is missing, unreadable or not JSON.
+    """
+    path = Path(path)
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(path, "missing") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(path, f"corrupt JSON ({exc})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"unreadable JSON ({exc})") from None
 
 
 def _build(tp: Any, value: Any, source: str, path: str) -> Any:
@@ -134,7 +146,11 @@ def _build(tp: Any, value: Any, source: str, path: str) -> Any:
     if origin is dict or tp is dict:
         if not isinstance(value, dict):
             raise InputError(source, f"{where}: expected an object, got {value!r}")
-        return value
+        args = typing.get_args(tp)
+        if not args:
+            return value
+        return {_key(args[0], k, source, where): _build(args[1], v, source, f"{path}[{k!r}]")
+                for k, v in value.items()}
     if tp is bool:
         if not isinstance(value, bool):
             raise InputError(source, f"{where}: expected true or false, got {value!r}")
@@ -156,6 +172,18 @@ def _build(tp: Any, value: Any, source: str, path: str) -> Any:
             raise InputError(source, f"{where}: expected a path, got {value!r}")
         return Path(value)
     raise TypeError(f"colonmatch.settings cannot read a {tp!r} ({where})")
+
+
+def _key(tp: Any, key: str, source: str, where: str) -> Any:
+    """A JSON object's key (always text) as the key type of a ``dict[K, V]`` hint."""
+    if tp is str or tp is Any:
+        return key
+    if tp is int:
+        try:
+            return int(key)
+        except ValueError:
+            raise InputError(source, f"{where}: key {key!r} is not a whole number") from None
+    raise TypeError(f"colonmatch.settings cannot read {tp!r} keys ({where})")
 
 
 def _exact(tp: Any, value: Any) -> bool:

@@ -1,4 +1,4 @@
-"""Issue 18: every input is checked in full, at the one place that reads its format.
+"""Every input is checked in full, at the one place that reads its format.
 
 Each bad input is made here (no checked-in files) and given to the command line, which must
 exit 2 with one line on stderr naming the input and the problem, and leave no output folder.
@@ -108,7 +108,8 @@ def test_ctc_rejects_a_bad_ct(case, tmp_path, monkeypatch, capfd):
 
 def test_read_ct_checks_the_header_before_allocating(tmp_path):
     """A header asking for 2^33 voxels fails on the header: nothing is read or allocated."""
-    from colonmatch.io.ct import MAX_VOXELS, read_ct
+    from colonmatch.io.ct import read_ct
+    from colonmatch.io.ct_integrity import MAX_VOXELS
 
     path = _write(_ct_image(), tmp_path / "ct.nii", compress=False)
     data = bytearray(path.read_bytes())
@@ -190,7 +191,7 @@ def _intrinsics(path, **fields):
 
 def test_frames_are_taken_in_natural_order(tmp_path):
     """0.png, 1.png, ..., 10.png: 10 comes last, not after 1."""
-    from colonmatch.recon.frames import natural_key, read_raw_frames
+    from colonmatch.io.video import natural_key, read_raw_frames
 
     folder = tmp_path / "f"
     folder.mkdir()
@@ -393,7 +394,7 @@ def test_score_rejects_a_bad_cloud(case, tmp_path, monkeypatch, capfd):
 
 
 def test_validate_cloud_bounds_and_distinct_points():
-    from colonmatch.scoring.score import validate_cloud
+    from colonmatch.io.cloud import validate_cloud
 
     P, _ = validate_cloud(_surface_points() * 1e6)             # large but sane: accepted
     assert P.shape == (60, 3)
@@ -449,7 +450,7 @@ def test_settings_dataclasses_check_themselves():
     assert ScoreSettings(workers=np.int64(3)).workers == 3
 
 
-# --- found by trying bad inputs the issue did not name -----------------------------------------
+# --- found by trying further bad inputs ----------------------------------------------------------
 
 def test_an_empty_dicom_folder_and_a_broken_video_give_one_line(tmp_path, monkeypatch, capfd):
     """GDCM's and FFmpeg's own warnings on stderr no longer bury the error line."""

@@ -1,5 +1,5 @@
 """`colonmatch batch --scheduler` on a real Dask cluster: a `dask scheduler` and two
-`dask worker` processes on 127.0.0.1 (issue 17, item 7).
+`dask worker` processes on 127.0.0.1.
 
 Slow: three small phantoms through the cluster give the bytes a local run gives; a worker
 killed mid-case loses nothing (the scheduler runs its cases again on the other worker) and
@@ -103,7 +103,7 @@ def local_run(cases, tmp_path_factory) -> Path:
     from colonmatch.run.batch import run_batch
 
     out = tmp_path_factory.mktemp("local") / "batch"
-    r = run_batch([cases / c for c in CASES], out, methods=("cpd",), poses=("gt",), workers=2,
+    r = run_batch([cases / c for c in CASES], out, methods=("cpd",), poses=("gt",), processes=2,
                   progress=False, settings=_small_settings())
     assert (r.n_done, r.n_failed) == (3, 0), r.failures
     return out

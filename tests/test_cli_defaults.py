@@ -1,5 +1,5 @@
 """The commands' defaults are the library's: `colonmatch X` with no options runs what its
-Python twin runs with no arguments (DESIGN.md: the CLI is a thin layer over the library).
+Python twin runs with no arguments (docs/design.md: the CLI is a thin layer over the library).
 
 Two views of the same contract: each option's declared default against the settings field it
 sets, and the call the command makes, with no options, against the library function's own

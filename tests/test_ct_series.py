@@ -14,14 +14,8 @@ from typer.testing import CliRunner
 
 from colonmatch.ctc import CTCSettings, extract_ctc
 from colonmatch.errors import InputError
-from colonmatch.io.ct import (
-    CTVolume,
-    choose_series,
-    list_series,
-    read_ct,
-    write_ct,
-    write_dicom_series,
-)
+from colonmatch.io.ct import CTVolume, read_ct, write_ct, write_dicom_series
+from colonmatch.io.dicom import choose_series, list_series
 from colonmatch.run.case import find_case
 
 SIEMENS = Path(__file__).resolve().parents[2] / "shared" / "data" / "dicom_ct_siemens"

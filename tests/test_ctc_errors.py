@@ -144,11 +144,24 @@ def test_good_annotation_files(tmp_path):
     assert ann.centerline_mm.shape == (3, 3)
 
 
-def test_bad_settings(tmp_path, torus_ct):
+@pytest.mark.parametrize("change, option, match", [
+    ({"air_threshold_hu": -400.0}, "--air-threshold", "must lie below"),
+    ({"n_patches": 0}, "--patches", "at least one"),
+    ({"patch_radius_mm": -1.0}, "--patch-radius", "> 0 mm"),
+    ({"point_spacing_mm": 6.0}, "point_spacing_mm", "patch radius"),
+    ({"seed": -1}, "seed", ">= 0"),
+    ({"target_triangles": 10}, "settings", "target_triangles"),
+    ({"fold_match_mm": float("nan")}, "fold_match_mm", "finite"),
+])
+def test_bad_settings_fail_when_made(change, option, match):
+    """Settings no run can use are refused when they are made, naming the option."""
+    with pytest.raises(InputError, match=match) as info:
+        dataclasses.replace(SETTINGS, **change)
+    assert info.value.source == option
+
+
+def test_settings_too_many_patches_for_the_wall(tmp_path, torus_ct):
     _, ct = torus_ct
-    _fails(tmp_path, ct, "must lie below", settings=dataclasses.replace(SETTINGS, air_threshold_hu=-400.0))
-    _fails(tmp_path, ct, "at least one", settings=dataclasses.replace(SETTINGS, n_patches=0))
-    _fails(tmp_path, ct, "> 0 mm", settings=dataclasses.replace(SETTINGS, patch_radius_mm=-1.0))
     _fails(tmp_path, ct, "too small", settings=dataclasses.replace(SETTINGS, n_patches=10**6))
 
 

@@ -1,4 +1,4 @@
-"""Issue 3's Done-when on a generated `paper` phantom (slow: makes the phantom first)."""
+"""The CTC stage's targets on a generated `paper` phantom (slow: makes the phantom first)."""
 
 from __future__ import annotations
 

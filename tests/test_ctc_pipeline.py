@@ -15,6 +15,7 @@ from colonmatch.ctc import (
     FoldAnnotation,
     PolypAnnotation,
     extract_ctc,
+    load_ctc_record,
     load_patches,
 )
 from tests.fixtures.synthetic.torus_ct import (
@@ -142,7 +143,13 @@ def test_outputs_follow_the_formats(oblique_run):
     loaded = load_patches(out)
     assert len(loaded) == len(result.patches)
     assert np.array_equal(loaded.offsets, result.patches.offsets)
-    assert loaded.settings["n_patches"] == SETTINGS.n_patches
+    assert loaded.settings == SETTINGS
+    # ctc.json loads back into its record: the same settings, lumen, mesh and polyps.
+    record = load_ctc_record(out)
+    assert record.settings == SETTINGS and record.polyps == result.polyps
+    assert record.lumen.volume_ml == result.lumen_volume_ml and record.lumen.mask == "built-in"
+    assert record.mesh.triangles == result.n_triangles and record.patches.count == len(result.patches)
+    assert record.ct.shape_xyz == tuple(ct.shape_xyz)
     with np.load(out / "patches.npz") as z:
         assert z["centers_mm"].dtype == np.float64 and z["points_mm"].dtype == np.float32
         assert z["labels"].dtype == np.dtype("<U8") and z["polyp_ids"].dtype == np.int64

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
-from colonmatch.ctc import PatchSet, load_patches, write_patches
+from colonmatch.ctc import CTCSettings, PatchSet, load_patches, write_patches
 from colonmatch.ctc.patches import farthest_point_centres, geodesic_patches
 from colonmatch.ctc.sampling import poisson_disk_samples
 from colonmatch.errors import InputError
@@ -106,7 +106,7 @@ def test_patchset_round_trip(tmp_path):
     ps = _toy_patchset()
     write_patches(tmp_path, ps)
     back = load_patches(tmp_path)
-    assert len(back) == 3 and back.radius_mm == 12.5 and back.settings == {"n_patches": 3}
+    assert len(back) == 3 and back.radius_mm == 12.5 and back.settings == CTCSettings(n_patches=3)
     for i in range(3):
         assert np.array_equal(back.points(i), ps.points(i))
         assert np.array_equal(back.point_normals(i), ps.point_normals(i))

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from colonmatch.io.ply import read_ply
-from colonmatch.scoring import load_score_dir
+from colonmatch.scoring import load_score_dir, summarise_table
 from colonmatch.scoring.exports import (
     EXPORT_DIR,
     register_cloud,
@@ -234,7 +234,7 @@ def test_colonmatch_score_writes_the_slicer_folder(result, tmp_path):
                          methods=("icp-point",), settings=ScoreSettings(progress=False))
     out = tmp_path / "score" / EXPORT_DIR
     m = table["icp-point"]
-    best = table.summary()["icp-point"].verdict.patch_id
+    best = summarise_table(table)["icp-point"].verdict.patch_id
     assert best == m.best
     got = read_ply(out / "oc_cloud_icp-point.ply").points
     T = load_score_dir(tmp_path / "score")["icp-point"].T_ct_oc[best]

@@ -1,7 +1,7 @@
 """The one PLY reader: what Open3D writes reads back exactly; a broken file is an error.
 
 Open3D's own reader prints "Read PLY failed" on a truncated binary file and returns points
-of uninitialised memory, so a cut cloud used to be scored and named a polyp.
+of uninitialised memory, so with it a cut cloud would be scored and named a polyp.
 """
 
 from __future__ import annotations

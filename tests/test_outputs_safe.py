@@ -1,4 +1,4 @@
-"""Outputs never destroy inputs (issue 18).
+"""Outputs never destroy inputs (docs/design.md, "Command-line contract").
 
 An ``--out`` that is, holds or lies inside an input is refused with or without ``--overwrite``;
 ``--overwrite`` replaces only a folder colonmatch wrote (it holds ``.colonmatch``); an ``--out``

@@ -1,5 +1,5 @@
 """Outputs name no input by its absolute path (which in hospitals often holds a patient's
-name) unless asked with --record-paths; batch exit codes. Issue 18.
+name) unless asked with --record-paths; batch exit codes.
 
 Fast: the path rule, the records' resolution, the batch's failures and argument checks. Slow
 (a small phantom, stored under a folder named like a patient): `run` and `batch` end to end,
@@ -17,7 +17,8 @@ from pathlib import Path
 import pytest
 
 from colonmatch.io.paths import recorded_path, resolve_recorded
-from colonmatch.scoring.store import RunRecord
+from colonmatch.run.record import RunInputs, RunRecord
+from colonmatch.run.settings import RunSettings
 
 PATIENT = "Doe^Jane_19700101"
 
@@ -64,17 +65,19 @@ def test_recorded_path_is_absolute_only_when_asked(tmp_path):
 
 def test_run_record_resolves_its_paths(tmp_path):
     res, case = tmp_path / "study" / "result", tmp_path / "study" / "case"
-    rec = RunRecord(case="../case", inputs={"truth": "truth.json", "poses": None}, metric=True,
-                    settings={}, timings_s={})
+    rec = RunRecord(case="../case", inputs=RunInputs(truth="truth.json"), metric=True,
+                    settings=RunSettings(), timings_s={})
     assert rec.path("case", res) == case.resolve()
     assert rec.path("truth", res) == (case / "truth.json").resolve()
     assert rec.path("poses", res) is None
     moved = tmp_path / "moved"            # a batch knows where its case folders are now
     assert rec.path("truth", res, case_dir=moved) == (moved / "truth.json").resolve()
-    with pytest.raises(KeyError, match="valid: case, truth, poses"):
-        rec.path("ct", res)
-    old = RunRecord(case=str(case.resolve()), inputs={"truth": str((case / "truth.json").resolve())},
-                    metric=True, settings={}, timings_s={})      # before issue 18: absolute
+    assert rec.path("ct", res) is None
+    with pytest.raises(KeyError, match="valid: case, ct, frames"):
+        rec.path("video", res)
+    old = RunRecord(case=str(case.resolve()),
+                    inputs=RunInputs(truth=str((case / "truth.json").resolve())),
+                    metric=True, settings=RunSettings(), timings_s={})      # an older record: absolute
     assert old.path("truth", tmp_path / "anywhere") == (case / "truth.json").resolve()
 
 
@@ -231,7 +234,7 @@ def test_run_outputs_name_no_patient_path(patient_case, tmp_path):
     from colonmatch.recon.record import load_recon_record
     from colonmatch.run import run_case
     from colonmatch.run.rescore import rescore_result
-    from colonmatch.scoring import load_paper_figures, load_run_record
+    from colonmatch.run.record import load_paper_figures, load_run_record
 
     root = patient_case.parent.parent
     needles = _needles(root)
@@ -240,8 +243,8 @@ def test_run_outputs_name_no_patient_path(patient_case, tmp_path):
     run_case(patient_case, res, settings=_settings(), echo=lambda *_: None)
     assert _leaks(res, *needles) == []
     rec = load_run_record(res)
-    assert rec.case == "case" and rec.inputs["truth"] == "truth.json"
-    assert rec.settings["poses"] == "gt"
+    assert rec.case == "case" and rec.inputs.truth == "truth.json"
+    assert rec.settings.poses == "gt"
     assert load_recon_record(res / "recon").source == "video.mp4"
     assert "Case: `case`" in (res / "report.md").read_text()
     assert "colonmatch view ." in (res / "report.md").read_text()

@@ -11,13 +11,8 @@ import pytest
 
 from colonmatch.errors import InputError
 from colonmatch.io.intrinsics import Intrinsics
-from colonmatch.recon.frames import (
-    FrameSettings,
-    load_frames,
-    prepare_frames,
-    processed_intrinsics,
-    read_raw_frames,
-)
+from colonmatch.io.video import read_raw_frames
+from colonmatch.recon.frames import FrameSettings, load_frames, prepare_frames, processed_intrinsics
 from colonmatch.transforms import look_at
 from tests.fixtures.synthetic.scenes import bumpy_scene
 
@@ -101,11 +96,11 @@ def test_specular_mask_is_thresholded_and_dilated():
     fs = FrameSettings(upper_field=False, scale=(1.0, 1.0), specular_dilate_px=2)
     fr = load_frames(np.stack([img, img]), k, settings=fs)
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
-    assert fr.specular[0].sum() == disc.sum()
-    assert fr.specular[0][20, 30] and fr.specular[0][22, 30] and not fr.specular[0][20, 33]
+    assert fr.invalid[0].sum() == disc.sum()
+    assert fr.invalid[0][20, 30] and fr.invalid[0][22, 30] and not fr.invalid[0][20, 33]
     high = load_frames(np.stack([img, img]), k,
                        settings=dataclasses.replace(fs, specular_threshold=251.0))
-    assert not high.specular.any()
+    assert not high.invalid.any()
 
 
 def test_half_size_for_the_scan_and_full_size():

@@ -1,4 +1,4 @@
-"""The issue's accuracy figures on the `paper` phantom at half resolution (960×270 video,
+"""The reconstruction's accuracy targets on the `paper` phantom at half resolution (960×270 video,
 480×135 sweep, 48 frames, 16 views): slow, run by `make test-slow`.
 
 The full-size figures (1920×540 video, 960×270 sweep, 32 views) are measured by
@@ -30,7 +30,7 @@ def test_paper_phantom_accuracy(case, tmp_path, tracked):
     reconstruct(case / "video.mp4", case / "intrinsics.json", tmp_path / "rec",
                 poses=None if tracked else case / "trajectory_gt.txt", settings=settings)
     m = evaluate_case(case, tmp_path / "rec")
-    f = 2.0 if tracked else 1.0  # the issue allows tracked poses twice the error
+    f = 2.0 if tracked else 1.0  # tracked poses are allowed twice the error
     assert m["median_mm"] <= 0.5 * f
     assert m["p90_mm"] <= 1.5 * f
     assert m["coverage"] >= 0.7

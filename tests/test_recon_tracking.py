@@ -89,7 +89,7 @@ def test_klt_follows_the_texture_not_the_moving_light():
         spot = np.exp(-((xx - 0.35 * W) ** 2 + (yy - 0.45 * H) ** 2) / (2 * (0.3 * W) ** 2))
         shading = 0.45 + (0.55 + 0.35 * k) * spot
         frames.append(np.clip(img * shading, 0, 255).astype(np.uint8))
-    fr = Frames(gray=np.stack(frames), specular=np.zeros((2, H, W), bool), intrinsics=KI,
+    fr = Frames(gray=np.stack(frames), invalid=np.zeros((2, H, W), bool), intrinsics=KI,
                 source="synthetic")
     errors = {}
     for sigma in (0.0, 5.0):

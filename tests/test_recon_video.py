@@ -12,13 +12,9 @@ import pytest
 
 from colonmatch.errors import InputError
 from colonmatch.io.intrinsics import Intrinsics
-from colonmatch.recon.frames import (
-    FrameSettings,
-    detect_interlaced,
-    detect_static_mask,
-    iter_raw_frames,
-    load_frames,
-)
+from colonmatch.io.video import iter_raw_frames
+from colonmatch.recon.frames import FrameSettings, detect_interlaced, load_frames
+from colonmatch.recon.scope_mask import detect_static_mask
 from colonmatch.recon.tracking import TrackingSettings, klt_tracks
 
 FULL = FrameSettings(upper_field=False, scale=(1.0, 1.0))      # processed = raw size
@@ -171,7 +167,7 @@ def test_the_detector_finds_the_border_and_the_text(scope):
         return cv2.dilate(m.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
     wall = ~grown(border) & ~grown(text)
     assert fr.mask.invalid[wall].mean() < 0.02
-    assert fr.specular[:, text].all()                 # merged into every frame's mask
+    assert fr.invalid[:, text].all()                 # merged into every frame's mask
     assert 0.45 < fr.mask.fraction < 0.6
 
 
@@ -183,7 +179,7 @@ def test_no_mask_without_a_border_or_overlay(scope):
     tex = cv2.normalize(tex, None, 40, 215, cv2.NORM_MINMAX)
     frames = np.stack([tex[i: i + H, 3 * i: 3 * i + W] for i in range(40)])
     fr = load_frames(frames, k, settings=FULL)
-    assert fr.mask.fraction == 0.0 and not fr.specular.any()
+    assert fr.mask.fraction == 0.0 and not fr.invalid.any()
 
 
 def test_klt_features_avoid_the_overlay(scope):
@@ -218,7 +214,7 @@ def test_a_given_mask_is_used_and_a_wrong_size_is_named(scope, tmp_path):
 def test_off_masks_nothing(scope):
     folder, _, text, k = scope
     fr = load_frames(folder / "v.mp4", k, settings=dataclasses.replace(FULL, detect_mask=False))
-    assert fr.mask.method == "off" and fr.mask.fraction == 0.0 and not fr.specular[:, text].any()
+    assert fr.mask.method == "off" and fr.mask.fraction == 0.0 and not fr.invalid[:, text].any()
 
 
 # ------------------------------------------------------------------ interlaced or progressive

@@ -13,7 +13,7 @@ import pytest
 from colonmatch.io.ply import read_ply
 from colonmatch.io.trajectory import read_tum
 from colonmatch.run.report import case_preset, write_report
-from colonmatch.scoring import load_score_dir, paper_figures
+from colonmatch.scoring import load_score_dir, paper_figures, summarise_table
 from tests.fixtures.synthetic.result_dir import make_result_dir
 
 PAPER_SENTENCE = "The paper (rigid CPD, printed phantom)"
@@ -68,7 +68,7 @@ def test_without_truth_the_report_gives_answer_confidence_margin_and_rival(resul
     assert row[5].startswith(f"patch {rival}, ")
     assert float(row[6]) == pytest.approx(cpd.sigma[rival] / 0.5, abs=0.006)
     # The calibrated confidence of the verdict (cpd is calibrated), printed as in summary.json.
-    conf = table.summary()["cpd"].verdict.confidence
+    conf = summarise_table(table)["cpd"].verdict.confidence
     assert conf is not None and row[2] == f"{conf:.2f}"
     # icp-point: its best patch is the last one, a wall patch: no reported polyp in view,
     # the rival the best polyp patch; the method is not calibrated, and says so.
@@ -93,7 +93,7 @@ def test_with_truth_the_paper_columns_stay_and_confidence_is_added(result, tmp_p
     row = dict(zip(header, rows["cpd"], strict=True))
     assert row["correct polyp's rank"] == "1" and row["σ at correct (mm)"] == "0.5"
     assert row["σ at nearest wrong polyp / σ at correct"] == "3.90"
-    assert row["confidence"] == f"{table.summary()['cpd'].verdict.confidence:.2f}"
+    assert row["confidence"] == f"{summarise_table(table)['cpd'].verdict.confidence:.2f}"
     assert "None" not in md and "–" not in md
     assert "normalised 15 mm polyp (id 1)" in md
     assert PAPER_SENTENCE in md

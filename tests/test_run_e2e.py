@@ -33,7 +33,8 @@ def test_run_and_batch_on_a_small_paper_phantom(e2e_case, tmp_path):
         assert (res / f).is_file(), f
     rows = list(csv.DictReader(open(r1.table)))
     assert [r["method"] for r in rows] == list(methods) and all(r["status"] == "ok" for r in rows)
-    from colonmatch.scoring import load_paper_figures, load_score_dir, target_polyp
+    from colonmatch.run.record import load_paper_figures
+    from colonmatch.scoring import load_score_dir, target_polyp
 
     # The 15 mm polyp (id 2) is the sweep's target: as in the README's demo, both methods put
     # it first of all 370 patches, and the 8 mm polyp's σ is well above it.
@@ -64,7 +65,7 @@ def test_run_and_batch_on_a_small_paper_phantom(e2e_case, tmp_path):
         return [{k: v for k, v in r.items() if k != "time_s"} for r in csv.DictReader(text)]
     assert no_time(open(r3.table)) == no_time(before.splitlines())
     assert (res / "recon" / "cloud.ply").stat().st_mtime_ns == cloud_mtime
-    from colonmatch.scoring import load_run_record
+    from colonmatch.run.record import load_run_record
 
     assert "cpd" in load_run_record(res).rescored
     scores = list(csv.DictReader(open(res / "score" / "scores.csv")))

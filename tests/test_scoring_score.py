@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from colonmatch.errors import InputError
+from colonmatch.io.cloud import validate_cloud
 from colonmatch.registration.methods import METHOD_NAMES, get_method
 from colonmatch.registration.settings import ScoreSettings
-from colonmatch.scoring import score
-from colonmatch.scoring.score import validate_cloud
+from colonmatch.scoring import score, summarise_table
 from colonmatch.scoring.store import load_score_dir, load_summary, write_score_dir
 from tests.fixtures.synthetic.colon import cut_oc_view, extract_patches, synthetic_colon
 
@@ -40,7 +40,7 @@ def test_the_viewed_polyp_ranks_first(table, case, method):
     _, patches, view = case
     m = table[method]
     assert m.rank[view.polyp] == 1
-    summary = table.summary()[method]
+    summary = summarise_table(table)[method]
     assert summary.which_polyp.polyp_id == view.polyp
     assert summary.best_patch.patch_id == view.polyp
     assert 0 < summary.best_patch.probability <= 1
@@ -92,7 +92,7 @@ def test_score_folder_follows_formats(table, tmp_path):
         b = back[m.name]
         assert np.array_equal(b.sigma, m.sigma)
         assert (b.rank == m.rank).all() and np.array_equal(b.T_ct_oc, m.T_ct_oc)
-        assert load_summary(tmp_path)[m.name] == table.summary()[m.name]
+        assert load_summary(tmp_path)[m.name] == summarise_table(table)[m.name]
 
 
 def test_icp_baselines_share_the_table(case):

@@ -1,4 +1,4 @@
-"""A researcher's own case, end to end (issue 15's "done when").
+"""A researcher's own case, end to end, as the README's "Your own CT and video" runs it.
 
 The case is built the way a user's would be (``tests.fixtures.user_case``): the phantom's video
 re-encoded inside a scope processor's black frame with burnt-in text, an EM sensor's poses at

@@ -1,4 +1,4 @@
-"""A batch folder in a real headless browser (Debian chromium via playwright, issue 16 item 5):
+"""A batch folder in a real headless browser (Debian chromium via playwright):
 open it, step to the second case, type a comment, click Accept; the verdict is then in that
 case's review.json. Prints the times from ``serve`` to the first heatmap and of a case switch.
 """
@@ -29,9 +29,8 @@ def field(page, label: str):
 
 
 def test_batch_review_in_browser(browser, tmp_path):
-    from tests.test_viewer_review import make_batch
-
     from colonmatch.viewer.app import serve
+    from tests.test_viewer_review import make_batch
 
     root = make_batch(tmp_path / "batch")
     t0 = time.perf_counter()

@@ -105,7 +105,7 @@ def test_review_in_browser(browser, tmp_path):
 
 @pytest.mark.slow
 def test_open_time_200k_vertices_370_patches(browser, tmp_path):
-    """The issue's budget: a 370-patch result on a 200k-vertex mesh opens in under 5 s."""
+    """The budget: a 370-patch result on a 200k-vertex mesh opens in under 5 s."""
     from colonmatch.viewer.app import serve
     from tests.fixtures.synthetic.result_dir import make_result_dir
 
@@ -157,7 +157,7 @@ def test_token_url_connects_and_the_plain_url_does_not(browser, tmp_path):
 
 
 def test_a_page_of_another_origin_cannot_open_the_websocket(browser, tmp_path):
-    """The attack of issue 18: a page from elsewhere (here another port) opens a WebSocket to
+    """The cross-site WebSocket attack: a page from elsewhere (here another port) opens a WebSocket to
     the viewer; the browser sends that page's Origin and the handshake is refused."""
     import http.server
     import threading

@@ -1,4 +1,5 @@
-"""Virtual endoscopy (viewer/endoscopy.py): registered camera, ray-cast rendering, line-up.
+"""Virtual endoscopy (viewer/endoscopy.py, sweep.py, lineup.py): registered camera, ray-cast
+rendering, line-up.
 
 The unit tests need no run. The phantom tests (``slow``: a phantom and a run, ~1.5 min) check
 on a phantom with ground-truth poses that the rendering from the matcher's winning patch
@@ -13,20 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from colonmatch.ctc.mesh import ColonMesh
 from colonmatch.errors import InputError
 from colonmatch.io.intrinsics import Intrinsics
-from colonmatch.transforms import quat_to_R
-from colonmatch.viewer.endoscopy import (
-    VirtualEndoscope,
-    blend,
-    depth_agreement,
-    flicker,
-    interpolate,
-    lineup,
-    registered_camera,
-    side_by_side,
-    viewer_camera,
-)
+from colonmatch.transforms import quat_to_R, registered_camera
+from colonmatch.viewer.endoscopy import VirtualEndoscope, interpolate
+from colonmatch.viewer.geometry import viewer_camera
+from colonmatch.viewer.lineup import blend, depth_agreement, flicker, lineup, side_by_side
 
 K_SMALL = Intrinsics(64, 48, 40.0, 40.0, 31.5, 23.5)
 
@@ -93,7 +87,7 @@ def test_viewer_camera_follows_opencv_axes_and_vertical_fov():
 
 def test_plane_at_known_distance_gives_its_depth_everywhere():
     v, f, n = _plane(37.0)
-    endo = VirtualEndoscope(v, f, n)
+    endo = VirtualEndoscope(ColonMesh(v, f, n))
     r = endo.render(np.eye(4), K_SMALL)
     assert r.hit.all()
     np.testing.assert_allclose(r.depth_mm, 37.0, rtol=1e-5)
@@ -105,15 +99,15 @@ def test_plane_at_known_distance_gives_its_depth_everywhere():
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = _rot([1, 0, 0], 0.3), [0.0, 0.0, 10.0]
     r2 = endo.render(T, K_SMALL, shading="flat")
-    from colonmatch.viewer.endoscopy import ray_directions
+    from colonmatch.render.scope import ray_directions_cam
 
-    d = ray_directions(K_SMALL) @ T[:3, :3].T
+    d = ray_directions_cam(K_SMALL) @ T[:3, :3].T
     np.testing.assert_allclose(r2.depth_mm, (37.0 - 10.0) / d[..., 2], rtol=1e-4)
 
 
 def test_nothing_hit_is_black_and_nan():
     v, f, n = _plane(-20.0)                   # behind the camera
-    r = VirtualEndoscope(v, f, n).render(np.eye(4), K_SMALL)
+    r = VirtualEndoscope(ColonMesh(v, f, n)).render(np.eye(4), K_SMALL)
     assert not r.hit.any() and np.isnan(r.depth_mm).all() and (r.image_rgb == 0).all()
 
 
@@ -125,7 +119,7 @@ def test_vertex_colours_interpolate_barycentrically():
     # Rendered: a plane coloured red on its left and blue on its right, flat shading.
     v, f, n = _plane(30.0)
     rgb = np.array([[255, 0, 0], [0, 0, 255], [0, 0, 255], [255, 0, 0]], np.uint8)
-    img = VirtualEndoscope(v, f, n).render(np.eye(4), K_SMALL, vertex_rgb=rgb,
+    img = VirtualEndoscope(ColonMesh(v, f, n)).render(np.eye(4), K_SMALL, vertex_rgb=rgb,
                                            shading="flat").image_rgb.astype(int)
     left, right = img[:, 0], img[:, -1]
     assert (left[:, 0] > left[:, 2]).all() and (right[:, 2] > right[:, 0]).all()
@@ -136,13 +130,13 @@ def test_vertex_colours_interpolate_barycentrically():
 
 def test_render_rejects_bad_arguments():
     v, f, n = _plane(30.0)
-    endo = VirtualEndoscope(v, f, n)
+    endo = VirtualEndoscope(ColonMesh(v, f, n))
     with pytest.raises(InputError, match="shading"):
         endo.render(np.eye(4), K_SMALL, shading="phong")
     with pytest.raises(InputError, match="vertex_rgb"):
         endo.render(np.eye(4), K_SMALL, vertex_rgb=np.zeros((3, 3), np.uint8))
     with pytest.raises(InputError, match="faces"):
-        VirtualEndoscope(v, np.array([[0, 1, 9]]))
+        ColonMesh(v, np.array([[0, 1, 9]]))
 
 
 def test_depth_agreement_and_composites():
@@ -172,7 +166,7 @@ def test_lineup_prefers_the_true_pose_on_a_synthetic_tube():
     a, b = i * len(th) + j, i * len(th) + (j + 1) % len(th)
     F = np.concatenate([np.stack([a, a + len(th), b], -1).reshape(-1, 3),
                         np.stack([b, a + len(th), b + len(th)], -1).reshape(-1, 3)])
-    endo = VirtualEndoscope(V, F)
+    endo = VirtualEndoscope(ColonMesh(V, F))
     K = Intrinsics(160, 45, 46.0, 46.0, 79.5, 22.0)
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = _rot([1, 0, 0], 0.5), [0, 8, 40]
@@ -189,7 +183,7 @@ def test_lineup_prefers_the_true_pose_on_a_synthetic_tube():
 def phantom_run(sweep_case, tmp_path_factory):
     import shutil
 
-    from colonmatch.run.pipeline import RunSettings, run_case
+    from colonmatch.run import RunSettings, run_case
     from colonmatch.viewer.data import load_result
 
     # The result beside its case, so that run.json names it (../case) and the viewer reads
@@ -204,7 +198,7 @@ def phantom_run(sweep_case, tmp_path_factory):
 @pytest.mark.slow
 def test_phantom_right_patch_lines_up_and_wrong_patches_do_not(phantom_run):
     from colonmatch.io.intrinsics import read_intrinsics
-    from colonmatch.viewer.endoscopy import FrameReader, load_sweep
+    from colonmatch.viewer.sweep import FrameReader, load_sweep
 
     case, out, data = phantom_run
     sweep = load_sweep(data)
@@ -219,7 +213,7 @@ def test_phantom_right_patch_lines_up_and_wrong_patches_do_not(phantom_run):
     rng = np.random.default_rng(0)
     randoms = [int(p) for p in rng.choice(np.setdiff1d(np.arange(len(data.centers_mm)),
                                                        [best, other, far]), 4, replace=False)]
-    endo = VirtualEndoscope(data.vertices, data.faces, data.vertex_normals)
+    endo = VirtualEndoscope(ColonMesh(data.vertices, data.faces, data.vertex_normals))
     k_gt = read_intrinsics(case / "intrinsics.json").upper_field()   # depth_gt's grid
     frames = [0, 5, 10, 15]
     figures = {}
@@ -248,11 +242,11 @@ def test_phantom_right_patch_lines_up_and_wrong_patches_do_not(phantom_run):
 
 @pytest.mark.slow
 def test_phantom_render_time_at_the_frame_size(phantom_run):
-    from colonmatch.viewer.endoscopy import load_sweep
+    from colonmatch.viewer.sweep import load_sweep
 
     _, _, data = phantom_run
     sweep = load_sweep(data)
-    endo = VirtualEndoscope(data.vertices, data.faces, data.vertex_normals)
+    endo = VirtualEndoscope(ColonMesh(data.vertices, data.faces, data.vertex_normals))
     T = sweep.T_ct_cam(data.method("matcher").T_ct_oc[data.method("matcher").best], 8)
     for k in (sweep.intrinsics, sweep.intrinsics.scaled(3, 3)):       # 320x90, 960x270
         endo.render(T, k)
@@ -266,7 +260,7 @@ def test_phantom_render_time_at_the_frame_size(phantom_run):
 
 def test_sweep_and_frames_of_a_result_folder(tmp_path):
     from colonmatch.viewer.data import load_result
-    from colonmatch.viewer.endoscopy import FrameReader, load_sweep
+    from colonmatch.viewer.sweep import FrameReader, load_sweep
     from tests.fixtures.synthetic.result_dir import make_result_dir
 
     data = load_result(make_result_dir(tmp_path / "result", n_patches=20, n_frames=6).root)

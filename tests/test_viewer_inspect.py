@@ -25,7 +25,7 @@ def app(tmp_path_factory):
 
 
 def test_the_frame_slider_renders_that_frame_from_the_registered_camera(app):
-    from colonmatch.viewer.endoscopy import registered_camera
+    from colonmatch.transforms import registered_camera
 
     s = app.scope
     assert s is not None and s.frames is not None
@@ -98,7 +98,7 @@ def test_residual_colours_follow_the_distance_to_the_wall(app):
     try:
         app.gui.residual_colours.value = True
         pts = sent["pts"]
-        expect = ResidualScale().rgb(app._surface_distance(pts.astype(float)))
+        expect = ResidualScale().rgb(app.colon.distance(pts.astype(float)))
         np.testing.assert_array_equal(sent["col"], expect)
         k = app.selected
         assert np.allclose(pts[:3], apply_T(app.scores.T_ct_oc[k], app.data.cloud_oc[:3]),

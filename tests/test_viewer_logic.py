@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 
 from colonmatch.errors import InputError
-from colonmatch.io.ply import read_ply
+from colonmatch.io.ply import read_ply, write_ply
+from colonmatch.run.folders import ResultFolder
 from colonmatch.viewer.colors import ColorScale, colormap_lut, default_range, patch_interpolation
-from colonmatch.viewer.data import find_result, load_result
+from colonmatch.viewer.data import load_result
 from colonmatch.viewer.glb import mesh_glb, read_glb_json, srgb_to_linear
-from tests.fixtures.synthetic.result_dir import make_result_dir, write_ply
+from tests.fixtures.synthetic.result_dir import make_result_dir
 
 
 @pytest.fixture(scope="module")
@@ -172,7 +173,7 @@ def test_load_result_reads_every_stage(result):
     radial = d.vertices[:, 1:] / np.linalg.norm(d.vertices[:, 1:], axis=1, keepdims=True)
     assert np.all((d.vertex_normals[:, 1:] * radial).sum(1) < -0.99)
     # The score folder itself works too.
-    assert find_result(result.root / "score").ctc == result.root / "ctc"
+    assert ResultFolder.open(result.root / "score").ctc == result.root / "ctc"
 
 
 def _copy(result, tmp_path):

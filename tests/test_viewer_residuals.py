@@ -6,12 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from colonmatch.ctc.mesh import ColonMesh
+from colonmatch.errors import InputError
 from colonmatch.viewer.colors import NAN_RGB, colormap_lut
 from colonmatch.viewer.residuals import (
     RESIDUAL_CAP_MM,
     DivergingScale,
     ResidualScale,
-    SurfaceDistance,
     _diverging_lut,
     difference_scale,
     point_residuals_mm,
@@ -48,11 +49,11 @@ def test_residuals_to_a_closed_cube_faces_edges_corners_and_inside():
                     [13, 14, 0],        # beside an edge: √(3² + 4²)
                     [11, 12, 13],       # beyond a corner: √(1 + 4 + 9)
                     [0, 0, 10.0]])      # on the wall
-    d = SurfaceDistance(V, F)(pts)
+    d = ColonMesh(V, F).distance(pts)
     np.testing.assert_allclose(d, [3.0, 5.0, 5.0, np.sqrt(14.0), 0.0], atol=1e-4)
-    assert SurfaceDistance(V, F)(np.zeros((0, 3))).shape == (0,)
-    with pytest.raises(ValueError, match="faces"):
-        SurfaceDistance(V, F + 8)
+    assert ColonMesh(V, F).distance(np.zeros((0, 3))).shape == (0,)
+    with pytest.raises(InputError, match="faces"):
+        ColonMesh(V, F + 8)
 
 
 def test_residual_scale_runs_from_bright_on_the_wall_to_dark_at_the_cap():

@@ -1,5 +1,5 @@
 """Reviews and batches without a browser: review.json (atomic, history, corrupt file kept),
-the Review panel, a batch folder of two cases loaded and stepped through (issue 16, item 5)."""
+the Review panel, a batch folder of two cases loaded and stepped through."""
 
 from __future__ import annotations
 

@@ -1,9 +1,9 @@
-"""Scope vs CT in a real browser (issue 16's "done when", first half).
+"""Scope vs CT in a real browser: the panel's two images line up at the match.
 
 A paper phantom run with ground-truth poses is opened in headless chromium; the match is
 selected from the ranked list; the panel's image (the scope's frame above, the CTC colon
 rendered from the registered camera below) is read back from the page and the two halves
-must line up (``viewer.endoscopy.image_lineup``); a far wall patch must not. Set
+must line up (``viewer.lineup.image_lineup``); a far wall patch must not. Set
 ``COLONMATCH_SCREENSHOT_SCOPE=path.png`` to keep the page (docs/img/scope_vs_ct.png) and the
 side-by-side PNG the panel downloads.
 """
@@ -60,7 +60,7 @@ def panel_halves(page, frame_h: int) -> tuple[np.ndarray, np.ndarray]:
 
 def test_scope_and_ct_line_up_in_the_browser(browser, phantom_result, tmp_path):
     from colonmatch.viewer.app import serve
-    from colonmatch.viewer.endoscopy import image_lineup
+    from colonmatch.viewer.lineup import image_lineup
 
     t0 = time.perf_counter()
     app = serve(phantom_result, port=0, block=False)

@@ -1,5 +1,5 @@
 """The viewer's WebSocket takes only its own pages (Origin, --allow-origin, --token), it reads only
-the result and case folders, and bad optional files are notes (issue 18)."""
+the result and case folders, and bad optional files are notes."""
 
 from __future__ import annotations
 
@@ -17,7 +17,8 @@ import pytest
 
 from colonmatch.errors import InputError
 from colonmatch.recon.record import load_recon_record, write_recon_record
-from colonmatch.scoring.store import RunRecord, write_run_record
+from colonmatch.run.record import RunInputs, RunRecord, write_run_record
+from colonmatch.run.settings import RunSettings
 from colonmatch.viewer.access import AccessPolicy, normalise_origin
 from colonmatch.viewer.data import load_result
 from tests.fixtures.synthetic.result_dir import make_result_dir
@@ -178,7 +179,8 @@ def _make_case(folder: Path) -> Path:
 
 
 def _record_case(r: Path, case: str) -> None:
-    write_run_record(r, RunRecord(case=case, inputs={}, metric=False, settings={}, timings_s={}))
+    write_run_record(r, RunRecord(case=case, inputs=RunInputs(), metric=False, settings=RunSettings(),
+                                  timings_s={}))
 
 
 @pytest.mark.parametrize("source", ["{outside}", "../../elsewhere/frames"])  # relative: to recon/

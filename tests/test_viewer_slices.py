@@ -3,14 +3,14 @@ overlays on render's own pixel grid, and finding the run's CT by reference."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from colonmatch.io.ct import CTVolume, write_ct, write_dicom_series
-from colonmatch.scoring.store import RunRecord, write_run_record
+from colonmatch.run.record import RunInputs, RunRecord, write_run_record
+from colonmatch.run.settings import RunSettings
 from colonmatch.viewer.slices import (
     PLANES,
     WINDOWS,
@@ -240,23 +240,42 @@ def _small_ct(fill=-1000.0) -> CTVolume:
 
 
 def _ctc_json(result: Path, ct: CTVolume, source: str = "ct.nii.gz") -> None:
-    (result / "ctc" / "ctc.json").write_text(json.dumps({"source": source, "ct": {
-        "shape_xyz": list(ct.shape_xyz), "spacing_xyz": ct.spacing_xyz.tolist(),
-        "origin_xyz": ct.origin_xyz.tolist(), "direction": ct.direction.ravel().tolist()}}),
-        encoding="utf-8")
+    """ctc/ctc.json as the CTC stage writes it, naming ``source`` and ``ct``'s grid."""
+    from colonmatch.ctc import CTCSettings
+    from colonmatch.ctc.record import (
+        CTCRecord,
+        CTGrid,
+        LumenRecord,
+        MeshRecord,
+        PatchCounts,
+        write_ctc_record,
+    )
+
+    grid = CTGrid(shape_xyz=tuple(ct.shape_xyz), spacing_xyz=tuple(ct.spacing_xyz.tolist()),
+                  origin_xyz=tuple(ct.origin_xyz.tolist()),
+                  direction=tuple(ct.direction.ravel().tolist()))
+    write_ctc_record(result / "ctc", CTCRecord(
+        source=source, settings=CTCSettings(), ct=grid,
+        lumen=LumenRecord(volume_ml=1.0, air_hu=-1000.0, wall_hu=0.0),
+        mesh=MeshRecord(triangles_marching_cubes=2, triangles=2, vertices=4, area_mm2=1.0),
+        patches=PatchCounts(count=8, radius_mm=10.0, labels={"wall": 8}, points_min=1,
+                            points_median=1.0, points_max=1)))
 
 
 def _run_json(result: Path, ct: str | None = "ct.nii.gz", series=None, case="../case") -> None:
-    write_run_record(result, RunRecord(case=case, inputs={"ct": ct, "frames": "frames"},
-                                       metric=True, settings={"series": series}, timings_s={}))
+    write_run_record(result, RunRecord(case=case, inputs=RunInputs(ct=ct, frames="frames"),
+                                       metric=True, settings=RunSettings(series=series),
+                                       timings_s={}))
 
 
 @pytest.fixture()
 def run(tmp_path):
-    """A synthetic result (it writes no run.json: the test writes one) beside its case."""
+    """A synthetic result (it writes no run.json: the test writes one) beside its case (the
+    viewer reads a recorded case only when it is a case folder: a CT, frames, intrinsics)."""
     result = make_result_dir(tmp_path / "result", n_patches=8, n_theta=16, n_len=10,
                              n_frames=2, frames=False).root
-    (tmp_path / "case").mkdir()
+    (tmp_path / "case" / "frames").mkdir(parents=True)
+    (tmp_path / "case" / "intrinsics.json").write_text("{}")
     ct = _small_ct(-321.0)
     write_ct(tmp_path / "case" / "ct.nii.gz", ct)
     _ctc_json(result, ct)

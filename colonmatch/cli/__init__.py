@@ -1,4 +1,4 @@
-"""The ``colonmatch`` command line: thin commands over the library (DESIGN.md's contract).
+"""The ``colonmatch`` command line: thin commands over the library (docs/design.md's contract).
 
 Each command lives in its own module and imports its heavy dependencies inside the command.
 Bad input raises :class:`colonmatch.errors.InputError`; here it becomes one line on stderr
@@ -13,6 +13,7 @@ import typer
 
 from colonmatch.cli.app import app
 from colonmatch.errors import InputError
+
 
 def _register() -> None:
     from colonmatch.cli import calibrate, crop, ctc, phantom, reconstruct, run, score, view  # noqa: F401

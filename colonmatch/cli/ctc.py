@@ -41,7 +41,7 @@ def ctc(
     from colonmatch.errors import InputError
 
     if list_series:
-        from colonmatch.io.ct import list_series as series_of
+        from colonmatch.io.dicom import list_series as series_of
 
         found = series_of(ct)
         typer.echo(f"{len(found)} DICOM series in {ct.name}:")

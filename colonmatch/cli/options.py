@@ -1,6 +1,9 @@
-"""Options every heavy command shares, spelled once: ``--overwrite`` and ``--workers``."""
+"""Options every heavy command shares, spelled once: ``--overwrite``, ``--workers``,
+``--config``, and the pose and frame options of ``reconstruct`` and ``run``."""
 
 from __future__ import annotations
+
+from collections.abc import Iterable
 
 import typer
 
@@ -14,6 +17,33 @@ def workers_option(what: str) -> int | None:
     """``--workers N``; left out (None), the library takes the machine's cores."""
     return typer.Option(None, "--workers", metavar="N", show_default="the machine's cores",
                         help=f"Threads for {what}; the results are the same bytes whatever N.")
+
+
+# --- A rerun from a record: --config --------------------------------------------------
+
+def config_option(record: str, example: str) -> typer.Option:
+    """``--config FILE``: the settings of an earlier result, from its ``record``."""
+    return typer.Option(None, "--config", metavar="FILE",
+                        help=f"Run with exactly the settings an earlier result records in its "
+                             f"{record} (e.g. {example}). Options that change a setting cannot "
+                             "be given with it (an error, exit 2); those that change no result "
+                             "can (--out, --overwrite, --workers, ...).")
+
+
+def refuse_with_config(ctx: typer.Context, *, allowed: Iterable[str]) -> None:
+    """With ``--config`` every setting comes from the record: an option given on the command
+    line that is not in ``allowed`` (parameter names) is an :class:`InputError` naming it."""
+    from colonmatch.errors import InputError
+
+    # By name, not by class: typer may bring its own copy of click (typer._click), whose
+    # Option and ParameterSource are not click's.
+    keep = {"config", *allowed}
+    for p in ctx.command.params:
+        source = ctx.get_parameter_source(p.name)
+        if (p.param_type_name == "option" and p.name not in keep and source is not None
+                and source.name not in ("DEFAULT", "DEFAULT_MAP")):
+            raise InputError(p.opts[0], "changes a setting, and --config gives every setting "
+                             "(the recorded ones): give one or the other")
 
 
 # --- Given poses: one set of options for `reconstruct` and `run` -------------------------
@@ -60,9 +90,9 @@ def pose_source(poses, *, fmt: str, units: str, T_sensor_cam, offset_s: float, m
                           T_sensor_cam=None if T is None else tuple(map(tuple, T.tolist())),
                           time_offset_s=offset_s, max_gap_s=max_gap_s)
     except InputError as exc:       # PoseSource names its fields; the user typed options
-        names = {"format": "--poses-format", "units": "--poses-units",
-                 "max_gap_s": "--max-pose-gap", "time_offset_s": "--poses-time-offset"}
-        raise InputError(names.get(exc.source, exc.source), exc.problem) from None
+        from colonmatch.run.settings import POSE_OPTIONS
+
+        raise InputError(POSE_OPTIONS.get(exc.source, exc.source), exc.problem) from None
 
 
 # --- Frames: the selection and scan of `reconstruct` and `run` ---------------------------

@@ -8,6 +8,7 @@ import typer
 
 from colonmatch.cli.app import app
 from colonmatch.cli.options import (
+    config_option,
     frame_bound,
     overwrite_option,
     pose_format_option,
@@ -15,14 +16,22 @@ from colonmatch.cli.options import (
     pose_offset_option,
     pose_source,
     pose_units_option,
+    refuse_with_config,
     scan_settings,
     sensor_cam_option,
     workers_option,
 )
 
+# What --config leaves to the command line: the inputs and how they are read, where the
+# result goes, and the threads (the same bytes whatever their number).
+CONFIG_ALLOWED = ("intrinsics", "out", "poses", "poses_format", "poses_units", "T_sensor_cam",
+                  "poses_time_offset", "max_pose_gap", "mask", "workers", "overwrite",
+                  "record_paths")
+
 
 @app.command("reconstruct")
 def reconstruct_cmd(
+    ctx: typer.Context,
     frames: Path = typer.Argument(..., help="Video file or folder of images, in order."),
     intrinsics: Path = typer.Option(..., "--intrinsics", help="Intrinsics JSON (full frame)."),
     out: Path = typer.Option(..., "--out", help="Output folder."),
@@ -68,22 +77,38 @@ def reconstruct_cmd(
         False, "--record-paths", help="Name FRAMES and --poses by absolute paths in "
         "reconstruction.json (by default relative to --out, or by name: input paths often "
         "hold a patient's name)."),
+    config: Path | None = config_option("reconstruction.json",
+                                        "--config OLD_RECON/reconstruction.json"),
 ) -> None:
-    """Reconstruct the colon wall seen in FRAMES as cloud.ply, poses.txt and depth maps."""
+    """Reconstruct the colon wall seen in FRAMES as cloud.ply, poses.txt and depth maps.
+
+    With --config OLD_RECON/reconstruction.json (or the folder) the reconstruction takes
+    every setting from that record, so the same inputs give the same cloud.ply and
+    poses.txt; the options that change a setting (views, planes, range, cost, scan, frame
+    range, mask detection, stride, seed) are refused with it.
+    """
     import dataclasses
 
     from colonmatch.recon import ReconSettings, SweepSettings, reconstruct
 
-    base = ReconSettings()
-    fset = dataclasses.replace(
-        base.frames, **scan_settings(scan, progressive, full_size, base.frames),
-        start=frame_bound("start", start, start_frame), end=frame_bound("end", end, end_frame),
-        step=step, detect_mask=detect_mask)
-    settings = dataclasses.replace(
-        base, frames=fset, ref_stride=stride, seed=seed,
-        sweep=SweepSettings(n_views=views, n_planes=planes, cost=cost,
-                            depth_range=tuple(depth_range) if depth_range else None,
-                            threads=workers))
+    if config is not None:
+        from colonmatch.recon.record import load_recon_settings
+
+        refuse_with_config(ctx, allowed=CONFIG_ALLOWED)
+        recorded = load_recon_settings(config)
+        settings = dataclasses.replace(recorded, sweep=dataclasses.replace(recorded.sweep,
+                                                                           threads=workers))
+    else:
+        base = ReconSettings()
+        fset = dataclasses.replace(
+            base.frames, **scan_settings(scan, progressive, full_size, base.frames),
+            start=frame_bound("start", start, start_frame),
+            end=frame_bound("end", end, end_frame), step=step, detect_mask=detect_mask)
+        settings = dataclasses.replace(
+            base, frames=fset, ref_stride=stride, seed=seed,
+            sweep=SweepSettings(n_views=views, n_planes=planes, cost=cost,
+                                depth_range=tuple(depth_range) if depth_range else None,
+                                threads=workers))
     source = pose_source(poses, fmt=poses_format, units=poses_units, T_sensor_cam=T_sensor_cam,
                          offset_s=poses_time_offset, max_gap_s=max_pose_gap)
     res = reconstruct(frames, intrinsics, out, poses=source, mask=mask, settings=settings,
@@ -97,8 +122,8 @@ def reconstruct_cmd(
         from colonmatch.recon.record import load_recon_record
 
         p = load_recon_record(res.out_dir).pose_input
-        gap = p.get("max_interp_gap_s")
-        typer.echo(f"poses {p['how']} ({p['format']}"
+        gap = p.max_interp_gap_s
+        typer.echo(f"poses {p.how} ({p.format}"
                    + ("" if gap is None else f", longest sample gap {1000 * gap:.1f} ms") + ")")
     if res.mask is not None and res.mask.method != "off":
         typer.echo(f"mask ({res.mask.method}): {100 * res.mask.fraction:.1f} % of pixels "

@@ -8,6 +8,7 @@ import typer
 
 from colonmatch.cli.app import app
 from colonmatch.cli.options import (
+    config_option,
     frame_bound,
     overwrite_option,
     pose_format_option,
@@ -15,6 +16,7 @@ from colonmatch.cli.options import (
     pose_offset_option,
     pose_source,
     pose_units_option,
+    refuse_with_config,
     scan_settings,
     sensor_cam_option,
     workers_option,
@@ -43,6 +45,7 @@ def _print_ranking(result) -> None:
 
 @app.command("run")
 def run(
+    ctx: typer.Context,
     case: Path = typer.Argument(..., help="Case folder (ct.nii.gz, video.mp4 or frames/, intrinsics.json, ...)."),
     out: Path = typer.Option(..., "--out", help="Result folder to create."),
     poses: str = typer.Option("auto", help="auto (trajectory.txt if present, else track), track, gt, or a TUM file or COLMAP model."),
@@ -59,15 +62,31 @@ def run(
     step: int = typer.Option(1, "--step", help="Every STEP-th frame of the range."),
     scan: str = typer.Option("interlaced", "--scan", help="interlaced (the paper), progressive or auto."),
     method: list[str] = typer.Option(None, "--method", help="Scoring methods (default: all but pycpd)."),
+    config: Path | None = config_option("run.json", "--config OLD_RESULT/run.json"),
     overwrite: bool = overwrite_option(),
     workers: int | None = workers_option("the plane sweep and the scoring"),
     record_paths: bool = typer.Option(False, "--record-paths", help=RECORD_PATHS_HELP),
 ) -> None:
-    """Run the whole pipeline on one case: CTC patches, OC reconstruction, scoring, report."""
+    """Run the whole pipeline on one case: CTC patches, OC reconstruction, scoring, report.
+
+    With --config OLD_RESULT/run.json the run takes every setting from that record, so the
+    same case gives the same scores.csv; the pose, frame, --series and --method options are
+    refused with it. A pose file is found again when it lay in the case folder, or when the
+    old run recorded absolute paths (--record-paths).
+    """
     import dataclasses
 
     from colonmatch.run import RunSettings, run_case
 
+    if config is not None:
+        from colonmatch.run.record import load_run_record
+
+        refuse_with_config(ctx, allowed=("out", "overwrite", "workers", "record_paths"))
+        settings = load_run_record(config).settings.with_workers(workers)
+        result = run_case(case, out, settings=settings, overwrite=overwrite,
+                          record_paths=record_paths, echo=typer.echo)
+        _print_ranking(result)
+        return
     # The pose options are checked here, as `reconstruct` checks them (the path is the case's).
     source = pose_source(Path("poses"), fmt=poses_format, units=poses_units,
                          T_sensor_cam=T_sensor_cam, offset_s=poses_time_offset,
@@ -117,7 +136,9 @@ def batch(
     poses: list[str] = typer.Option(["track"], "--poses", help="Pose modes to run each case with (track: from the video, gt: the case's ground truth as an oracle, auto)."),
     method: list[str] = typer.Option(None, "--method", help="Scoring methods (default: all but pycpd)."),
     scheduler: str = typer.Option(None, help="Address of an existing Dask scheduler."),
-    workers: int = typer.Option(1, help="Local Dask worker processes (each uses the machine's cores)."),
+    processes: int = typer.Option(1, "--processes", metavar="N",
+                                  help="Local Dask worker processes, one case at a time each."),
+    workers: int | None = workers_option("each case's plane sweep and scoring"),
     rescore: list[str] = typer.Option(None, "--rescore", help="Methods to score again in finished "
                                       "cases (after changing them); reconstruction and CTC are kept."),
     record_paths: bool = typer.Option(False, "--record-paths", help=RECORD_PATHS_HELP),
@@ -128,11 +149,13 @@ def batch(
     arguments, before any case runs.
     """
     from colonmatch.run.batch import run_batch
-    from colonmatch.run.pipeline import RUN_METHODS
+    from colonmatch.run.settings import RUN_METHODS, RunSettings
 
+    # --workers left out: the library's own settings (each case on the machine's cores).
+    threads = {} if workers is None else {"settings": RunSettings().with_workers(workers)}
     r = run_batch(cases, out, poses=poses, methods=tuple(method) if method else RUN_METHODS,
-                  scheduler=scheduler, workers=workers, rescore=tuple(rescore or ()),
-                  record_paths=record_paths)
+                  scheduler=scheduler, processes=processes, rescore=tuple(rescore or ()),
+                  record_paths=record_paths, **threads)
     typer.echo(f"{r.n_done} run, {r.n_skipped} already done, {r.n_failed} failed → {r.table}")
     if r.failures:
         for f in r.failures:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 
@@ -11,16 +10,28 @@ import numpy as np
 
 from colonmatch.ctc.annotations import Annotations, check_in_volume, read_annotations
 from colonmatch.ctc.labels import label_patches
+from colonmatch.ctc.mesh import ColonMesh
 from colonmatch.ctc.patches import farthest_point_centres, geodesic_patches
 from colonmatch.ctc.preview import write_preview
+from colonmatch.ctc.record import (
+    BUILT_IN,
+    CTCRecord,
+    CTGrid,
+    LumenRecord,
+    MeshRecord,
+    PatchCounts,
+    PolypPatch,
+    write_ctc_record,
+)
 from colonmatch.ctc.sampling import poisson_disk_samples
 from colonmatch.ctc.segment import lumen_from_mask, segment_lumen
 from colonmatch.ctc.settings import CTCSettings
-from colonmatch.ctc.store import PatchSet, write_patches
+from colonmatch.ctc.store import PatchSet, settings_json, write_patches
 from colonmatch.ctc.surface import decimate, extract_surface
 from colonmatch.errors import InputError
 from colonmatch.io.atomic import atomic_dir
 from colonmatch.io.ct import CTVolume, check_ct, read_ct, read_mask
+from colonmatch.io.ply import write_mesh
 
 # Triangle area (mm^2) of the coarse mesh that carries geodesic distances: edges of about
 # 2 mm, fine enough for a patch's rim, 5-10x fewer vertices for Dijkstra than the wall mesh.
@@ -30,18 +41,6 @@ GEODESIC_MM2 = 2.0
 POLYP_OFF_WALL_MM = 5.0
 # The steps the progress bar counts, in order (the keys of timings_s).
 STEPS = ("read", "segment", "surface", "patches", "write")
-BUILT_IN = "built-in"       # ctc.json's lumen.mask without a user's mask
-
-
-@dataclasses.dataclass(frozen=True)
-class PolypPatch:
-    """Where an annotated polyp landed: its patch, and how far the wall is from the annotation
-    (the polyp's height for a base centre, about 0 for a point picked on the surface)."""
-
-    polyp_id: int
-    patch_id: int
-    center_mm: tuple[float, float, float]
-    wall_distance_mm: float
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,7 +69,7 @@ def extract_ctc(ct: str | Path | CTVolume, out_dir: str | Path, *, settings: CTC
         annotations: polyps (CSV, Slicer .mrk.json or truth.json path, or Annotations) in CT
             physical mm.
         seed_point_mm: (3,) a point in the colon's air, when it is not the largest gas volume.
-        series: which series of a DICOM folder holding several (``colonmatch.io.ct.choose_series``).
+        series: which series of a DICOM folder holding several (``colonmatch.io.dicom.choose_series``).
         lumen_mask: the colon instead of the built-in air segmentation: a label image on the
             CT's grid (any CT file type) or a (Z, Y, X) bool array; non-zero is colon, or
             ``== lumen_label``. The wall is still the half-way HU level around its air
@@ -85,7 +84,6 @@ def extract_ctc(ct: str | Path | CTVolume, out_dir: str | Path, *, settings: CTC
 
     from tqdm import tqdm
 
-    settings.check()
     if lumen_mask is not None and seed_point_mm is not None:
         raise InputError("--seed-point", "a lumen mask says where the colon is: give --seed-point "
                          "or --lumen-mask, not both")
@@ -171,7 +169,8 @@ def extract_ctc(ct: str | Path | CTVolume, out_dir: str | Path, *, settings: CTC
         patches = PatchSet(centers_mm=centres, normals=mean_n, labels=labels, polyp_ids=ids,
                            offsets=cut.offsets, points_mm=points.astype(np.float32),
                            all_point_normals=normals.astype(np.float32),
-                           radius_mm=float(settings.patch_radius_mm), settings_json=settings.to_json())
+                           radius_mm=float(settings.patch_radius_mm),
+                           settings_json=settings_json(settings))
         lap("patches")
         polyps = tuple(PolypPatch(int(p), i, tuple(float(v) for v in polyp_centres[i]), float(wall_dist[i]))
                        for i, p in enumerate(polyp_ids))
@@ -184,29 +183,25 @@ def extract_ctc(ct: str | Path | CTVolume, out_dir: str | Path, *, settings: CTC
 
 def _polyp_anchors(mesh, annotations: Annotations | None):
     """Polyp ids (K,), annotated centres (K, 3), nearest wall points (K, 3), distances (K,)."""
-    import open3d as o3d
-
     if annotations is None or not annotations.polyps:
         z = np.zeros((0, 3))
         return np.zeros(0, np.int64), z, z, np.zeros(0)
     ids = np.array([p.polyp_id for p in annotations.polyps], np.int64)
     centres = np.array([p.center_mm for p in annotations.polyps], float)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
-    closest = scene.compute_closest_points(o3d.core.Tensor(centres.astype(np.float32)))["points"].numpy()
-    dist = np.linalg.norm(closest - centres, axis=1)
+    colon = ColonMesh.from_open3d(mesh)
+    closest, dist = colon.closest_points(centres)
     for p, d in zip(annotations.polyps, dist, strict=True):
         if d > p.diameter_mm + POLYP_OFF_WALL_MM:
             raise InputError(annotations.source, f"polyp {p.polyp_id} at {np.round(p.center_mm, 1).tolist()} mm "
                              f"is {d:.1f} mm from the colon wall: annotations must be in the CT's physical "
                              "frame (LPS mm), as a DICOM viewer shows it")
     V, N = np.asarray(mesh.vertices), np.asarray(mesh.vertex_normals)
-    anchors = np.array([_polyp_top(scene, V, N, c, p.diameter_mm, cl)
+    anchors = np.array([_polyp_top(colon, V, N, c, p.diameter_mm, cl)
                         for c, p, cl in zip(centres, annotations.polyps, closest, strict=True)])
     return ids, centres, anchors, dist
 
 
-def _polyp_top(scene, vertices: np.ndarray, vertex_normals: np.ndarray, centre: np.ndarray,
+def _polyp_top(colon: ColonMesh, vertices: np.ndarray, vertex_normals: np.ndarray, centre: np.ndarray,
                diameter_mm: float, closest: np.ndarray) -> np.ndarray:
     """The wall point straight above an annotated polyp, along the wall's normal there.
 
@@ -217,8 +212,6 @@ def _polyp_top(scene, vertices: np.ndarray, vertex_normals: np.ndarray, centre: 
     annotation leaves the surface, is what a colonoscopist centres in view. The normal is the
     lumen-facing plane fit of the wall in a ring around the polyp (one to two diameters out).
     """
-    import open3d as o3d
-
     d = np.linalg.norm(vertices - centre, axis=1)
     ring = (d > diameter_mm) & (d < 2.0 * diameter_mm)
     if np.count_nonzero(ring) < 10:
@@ -229,8 +222,7 @@ def _polyp_top(scene, vertices: np.ndarray, vertex_normals: np.ndarray, centre: 
         n = -n
     # Cast from below the base (the annotation may sit on the surface) along the normal.
     start = centre - n * (float(np.linalg.norm(closest - centre)) + 1.0)
-    ray = o3d.core.Tensor(np.concatenate([start, n])[None].astype(np.float32))
-    t = float(scene.cast_rays(ray)["t_hit"].numpy()[0])
+    t = float(colon.cast_rays(start[None], n[None])["t_hit"][0])
     if not np.isfinite(t) or t > 2.0 * diameter_mm:
         return closest.astype(float)
     return start + t * n
@@ -238,31 +230,29 @@ def _polyp_top(scene, vertices: np.ndarray, vertex_normals: np.ndarray, centre: 
 
 def _write(tmp: Path, mesh, patches: PatchSet, volume: CTVolume, lumen, surface, polyps, source: str,
            settings: CTCSettings, timings: dict, *, mask: str, label: int | None) -> None:
-    import open3d as o3d
-
-    if not o3d.io.write_triangle_mesh(str(tmp / "colon.ply"), mesh, write_ascii=False):
-        raise OSError(f"could not write {tmp / 'colon.ply'}")
+    write_mesh(tmp / "colon.ply", mesh)
     write_patches(tmp, patches)
     write_preview(tmp / "preview.png", np.asarray(mesh.vertices), patches.centers_mm, patches.labels,
                   title=f"{Path(source).name}: {len(patches)} patches, lumen {lumen.volume_ml:.0f} ml")
     n_points = patches.n_points
-    report = {
-        "source": Path(source).name,
-        "settings": dataclasses.asdict(settings),
-        "ct": {"shape_xyz": list(volume.shape_xyz), "spacing_xyz": volume.spacing_xyz.tolist(),
-               "origin_xyz": volume.origin_xyz.tolist(), "direction": volume.direction.ravel().tolist()},
+    components = {("internal_air_components" if mask == BUILT_IN else "air_components_in_mask"):
+                  lumen.n_air_components}
+    write_ctc_record(tmp, CTCRecord(
+        source=Path(source).name,
+        settings=settings,
+        ct=CTGrid(shape_xyz=tuple(volume.shape_xyz), spacing_xyz=tuple(volume.spacing_xyz.tolist()),
+                  origin_xyz=tuple(volume.origin_xyz.tolist()),
+                  direction=tuple(volume.direction.ravel().tolist())),
         # Which lumen: "built-in" (air segmentation) or the mask's file name, never its path.
-        "lumen": {"mask": mask, "label": label,
-                  "volume_ml": lumen.volume_ml, "air_hu": lumen.air_hu, "wall_hu": lumen.wall_hu,
-                  ("internal_air_components" if mask == BUILT_IN else "air_components_in_mask"):
-                      lumen.n_air_components},
-        "mesh": {"triangles_marching_cubes": surface.n_triangles_marching_cubes,
-                 "triangles": len(mesh.triangles), "vertices": len(mesh.vertices), "area_mm2": surface.area_mm2},
-        "patches": {"count": len(patches), "radius_mm": patches.radius_mm,
-                    "labels": {k: int(np.count_nonzero(patches.labels == k)) for k in ("polyp", "fold", "wall")},
-                    "points_min": int(n_points.min()), "points_median": float(np.median(n_points)),
-                    "points_max": int(n_points.max())},
-        "polyps": [dataclasses.asdict(p) for p in polyps],
-        "timings_s": timings,
-    }
-    (tmp / "ctc.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+        lumen=LumenRecord(mask=mask, label=label, volume_ml=lumen.volume_ml, air_hu=lumen.air_hu,
+                          wall_hu=lumen.wall_hu, **components),
+        mesh=MeshRecord(triangles_marching_cubes=surface.n_triangles_marching_cubes,
+                        triangles=len(mesh.triangles), vertices=len(mesh.vertices),
+                        area_mm2=surface.area_mm2),
+        patches=PatchCounts(count=len(patches), radius_mm=patches.radius_mm,
+                            labels={k: int(np.count_nonzero(patches.labels == k))
+                                    for k in ("polyp", "fold", "wall")},
+                            points_min=int(n_points.min()), points_median=float(np.median(n_points)),
+                            points_max=int(n_points.max())),
+        polyps=tuple(polyps),
+        timings_s=timings))

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from colonmatch.ctc.settings import CTCSettings
 from colonmatch.errors import InputError
 
 LABELS = ("polyp", "fold", "wall")
@@ -61,8 +62,18 @@ class PatchSet:
         return np.diff(self.offsets)
 
     @property
-    def settings(self) -> dict:
-        return json.loads(self.settings_json)
+    def settings(self) -> CTCSettings:
+        """The settings the patches were made with (:func:`settings_json` read back)."""
+        from colonmatch.settings import from_json
+
+        return from_json(CTCSettings, self.settings_json, source="patches.npz settings_json")
+
+
+def settings_json(settings: CTCSettings) -> str:
+    """``settings`` as the patch file stores them: one line of JSON, keys sorted."""
+    from colonmatch.settings import to_dict
+
+    return json.dumps(to_dict(settings), sort_keys=True)
 
 
 def write_patches(folder: str | Path, patches: PatchSet) -> None:

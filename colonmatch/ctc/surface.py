@@ -27,8 +27,9 @@ MIN_PIECE_AREA_MM2 = 10.0
 
 
 @dataclasses.dataclass(frozen=True)
-class Surface:
-    """The colon wall: an Open3D ``TriangleMesh`` with vertex normals into the lumen.
+class ExtractedSurface:
+    """What :func:`extract_surface` made: the colon wall, an Open3D ``TriangleMesh`` with
+    vertex normals into the lumen, and its sizes.
 
     Attributes:
         mesh: open3d.geometry.TriangleMesh in CT physical mm.
@@ -41,7 +42,7 @@ class Surface:
     area_mm2: float
 
 
-def extract_surface(ct: CTVolume, lumen: Lumen, *, settings: CTCSettings = CTCSettings()) -> Surface:
+def extract_surface(ct: CTVolume, lumen: Lumen, *, settings: CTCSettings = CTCSettings()) -> ExtractedSurface:
     """Marching cubes, stray pieces removed, Taubin smoothing, decimation, normals into the lumen."""
     import open3d as o3d
     from skimage import measure
@@ -75,7 +76,7 @@ def extract_surface(ct: CTVolume, lumen: Lumen, *, settings: CTCSettings = CTCSe
         mesh = _decimate(mesh, settings.target_triangles)
     mesh.compute_triangle_normals()
     mesh.compute_vertex_normals()
-    return Surface(mesh=mesh, n_triangles_marching_cubes=n_mc, area_mm2=float(mesh.get_surface_area()))
+    return ExtractedSurface(mesh=mesh, n_triangles_marching_cubes=n_mc, area_mm2=float(mesh.get_surface_area()))
 
 
 def _decimate(mesh, target_triangles: int):

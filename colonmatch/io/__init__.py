@@ -1,4 +1,4 @@
-"""Readers and writers for the formats of DESIGN.md (CT, intrinsics, TUM trajectories)."""
+"""Readers and writers for the formats of docs/formats.md (CT, intrinsics, TUM trajectories)."""
 
 from colonmatch.io.atomic import atomic_dir, atomic_path
 from colonmatch.io.intrinsics import Intrinsics, read_intrinsics, write_intrinsics

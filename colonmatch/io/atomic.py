@@ -46,6 +46,21 @@ def check_output(path: str | Path, *, inputs: Iterable = (), overwrite: bool = F
         raise InputError(path, "is a symbolic link; give the folder itself as --out")
     if path.exists() and not path.is_dir():
         raise InputError(path, "exists and is not a folder")
+    check_not_input(path, inputs)
+    if path.is_dir() and any(path.iterdir()):
+        if not is_colonmatch_dir(path):
+            raise InputError(path, f"exists and is not empty, and is not a colonmatch output (no "
+                             f"{MARKER} in it): delete it yourself or choose another --out")
+        if not overwrite:
+            raise InputError(path, "output folder exists and is not empty (pass --overwrite to "
+                             "replace it)")
+
+
+def check_not_input(path: str | Path, inputs: Iterable = ()) -> None:
+    """Raise :class:`InputError` when the output ``path`` (a folder or a file) is an input,
+    holds one or lies inside an input folder, compared as resolved paths; non-path
+    ``inputs`` (arrays, volumes, None) are skipped."""
+    path = Path(path)
     out = path.resolve()
     for given in inputs:
         if not isinstance(given, (str, os.PathLike)):
@@ -60,13 +75,6 @@ def check_output(path: str | Path, *, inputs: Iterable = (), overwrite: bool = F
         if inp in out.parents:
             raise InputError(path, f"lies inside the input folder {given}, which is being read; "
                              "choose another --out")
-    if path.is_dir() and any(path.iterdir()):
-        if not is_colonmatch_dir(path):
-            raise InputError(path, f"exists and is not empty, and is not a colonmatch output (no "
-                             f"{MARKER} in it): delete it yourself or choose another --out")
-        if not overwrite:
-            raise InputError(path, "output folder exists and is not empty (pass --overwrite to "
-                             "replace it)")
 
 
 def _check_parents(path: Path) -> None:

@@ -23,6 +23,7 @@ import numpy as np
 
 from colonmatch.errors import InputError
 from colonmatch.io.intrinsics import Intrinsics, intrinsics_from_json
+from colonmatch.io.video import natural_key
 from colonmatch.transforms import quat_to_R
 
 # COLMAP model name → (number of parameters, project model). Parameters, in COLMAP's order:
@@ -166,8 +167,7 @@ def _read_text_model(folder: Path) -> ColmapModel:
         i += 2
     if not names:
         raise InputError(images, "no registered images in the model")
-    from colonmatch.recon.frames import natural_key  # the frames' own order rule
-
+    # The frames' own order rule (an image folder's natural order).
     order = sorted(range(len(names)), key=lambda j: natural_key(names[j]))
     return ColmapModel(names=tuple(names[j] for j in order),
                        T_world_cam=np.stack([poses[j] for j in order]),

@@ -1,4 +1,4 @@
-"""Camera intrinsics as DESIGN.md stores them (JSON, full-resolution video).
+"""Camera intrinsics as docs/formats.md stores them (JSON, full-resolution video).
 
 The one owner of the intrinsics format: :func:`read_intrinsics` reads the JSON and, by their
 suffix, OpenCV's calibration files (``.yaml``/``.yml``/``.xml`` through ``cv2.FileStorage``:
@@ -45,6 +45,12 @@ class Intrinsics:
     def K(self) -> np.ndarray:
         """(3, 3) camera matrix."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def fov_y(self) -> float:
+        """Vertical field of view in radians, ``2·atan(H / 2 / fy)``: that of the ideal pinhole
+        (centred principal point) that shows the image's full height (viser's camera)."""
+        return float(2.0 * np.arctan2(self.height / 2.0, self.fy))
 
     def scaled(self, sx: float, sy: float) -> Intrinsics:
         """Intrinsics of the image resized by (sx, sy), pixel-centre convention."""

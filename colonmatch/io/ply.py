@@ -1,4 +1,4 @@
-"""The one PLY reader (ascii and binary) for meshes and point clouds, in numpy.
+"""The one PLY reader and writer (ascii and binary) for meshes and point clouds, in numpy.
 
 Every PLY the pipeline reads goes through :func:`read_ply`: the CTC mesh, the reconstructed
 and cropped clouds, a user's OC cloud. Open3D's own reader only prints "Read PLY failed" on a
@@ -7,12 +7,18 @@ the header (a binary file must hold exactly what its header declares), finite co
 face indices, and names the file in one :class:`InputError`. It also spares the viewer
 Open3D's import (2-3 s on a busy 2-core machine). :func:`to_point_cloud` and
 :func:`to_triangle_mesh` hand the arrays to Open3D where a stage needs its objects.
+
+Every PLY the pipeline writes goes through :func:`write_ply` (binary little-endian):
+:func:`write_cloud` and :func:`write_mesh` write Open3D objects in exactly the bytes Open3D's
+own writer gives them (``cloud.ply``, ``colon.ply``), the Slicer exports add their header
+comments.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -191,3 +197,80 @@ def to_triangle_mesh(ply: Ply):
     if ply.normals is not None:
         mesh.vertex_normals = o3d.utility.Vector3dVector(ply.normals)
     return mesh
+
+
+# The header comment Open3D's writer puts in every file: cloud.ply and colon.ply carry it, so
+# that they are the same bytes whichever writer made them.
+OPEN3D_COMMENT = "Created by Open3D"
+_PLY_NAMES = {"<f8": "double", "<f4": "float", "u1": "uchar"}
+
+
+def write_ply(path: str | Path, points: np.ndarray, normals: np.ndarray | None = None,
+              faces: np.ndarray | None = None, *, colors: np.ndarray | None = None,
+              comments: tuple[str, ...] = (), float_type: Literal["double", "float"] = "double"
+              ) -> None:
+    """Write a point cloud or a triangle mesh as binary little-endian PLY.
+
+    The layout is Open3D's: vertex x, y, z, then nx, ny, nz, then uchar red, green, blue;
+    faces as ``list uchar uint vertex_indices``; ``comments`` after the format line (Slicer
+    reads ``SPACE=LPS`` there).
+
+    Args:
+        path: the file to write.
+        points: (N, 3) vertex positions.
+        normals: (N, 3) vertex normals, or None.
+        faces: (F, 3) triangles (vertex indices), or None for a point cloud.
+        colors: (N, 3) uint8 vertex colours, or None.
+        comments: header comment lines, without the ``comment`` keyword.
+        float_type: ``double`` (float64) or ``float`` (float32) coordinates and normals.
+    """
+    if float_type not in ("double", "float"):
+        raise ValueError(f"float_type must be 'double' or 'float', got {float_type!r}")
+    f = "<f8" if float_type == "double" else "<f4"
+    fields = [("x", f), ("y", f), ("z", f)]
+    if normals is not None:
+        fields += [("nx", f), ("ny", f), ("nz", f)]
+    if colors is not None:
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    v = np.zeros(len(points), fields)
+    v["x"], v["y"], v["z"] = np.asarray(points).T
+    if normals is not None:
+        v["nx"], v["ny"], v["nz"] = np.asarray(normals).T
+    if colors is not None:
+        v["red"], v["green"], v["blue"] = np.asarray(colors, np.uint8).T
+    head = ["ply", "format binary_little_endian 1.0", *(f"comment {c}" for c in comments),
+            f"element vertex {len(points)}", *(f"property {_PLY_NAMES[t]} {n}" for n, t in fields)]
+    body = v.tobytes()
+    if faces is not None:
+        head += [f"element face {len(faces)}", "property list uchar uint vertex_indices"]
+        rows = np.zeros(len(faces), [("n", "u1"), ("v", "<u4", (3,))])
+        rows["n"], rows["v"] = 3, faces
+        body += rows.tobytes()
+    Path(path).write_bytes(("\n".join(head + ["end_header"]) + "\n").encode("ascii") + body)
+
+
+def write_cloud(path: str | Path, cloud) -> None:
+    """An Open3D PointCloud as ``o3d.io.write_point_cloud`` writes it, byte for byte
+    (binary; normals and colours when the cloud has them)."""
+    write_ply(path, np.asarray(cloud.points),
+              np.asarray(cloud.normals) if cloud.has_normals() else None,
+              colors=_open3d_colors(cloud.colors) if cloud.has_colors() else None,
+              comments=(OPEN3D_COMMENT,))
+
+
+def write_mesh(path: str | Path, mesh) -> None:
+    """An Open3D TriangleMesh as ``o3d.io.write_triangle_mesh(..., write_ascii=False)`` writes
+    it, byte for byte (vertex normals and colours when the mesh has them)."""
+    write_ply(path, np.asarray(mesh.vertices),
+              np.asarray(mesh.vertex_normals) if mesh.has_vertex_normals() else None,
+              np.asarray(mesh.triangles),
+              colors=_open3d_colors(mesh.vertex_colors) if mesh.has_vertex_colors() else None,
+              comments=(OPEN3D_COMMENT,))
+
+
+def _open3d_colors(colors) -> np.ndarray:
+    """(N, 3) float colours in [0, 1] → uint8 as Open3D rounds them: clamped, then C's
+    ``round`` (half away from zero, not numpy's half to even)."""
+    x = np.clip(np.asarray(colors, np.float64), 0.0, 1.0) * 255.0
+    r = np.floor(x)
+    return (r + (x - r >= 0.5)).astype(np.uint8)

@@ -1,4 +1,4 @@
-"""``make_phantom``: one call writes a whole case folder (DESIGN.md, docs/formats.md)."""
+"""``make_phantom``: one call writes a whole case folder (docs/formats.md)."""
 
 from __future__ import annotations
 
@@ -13,10 +13,11 @@ from colonmatch.io.atomic import atomic_dir
 from colonmatch.io.intrinsics import Intrinsics, write_intrinsics
 from colonmatch.io.trajectory import write_tum
 from colonmatch.phantom.geometry import Colon, make_colon, make_mesh
-from colonmatch.phantom.render import LightSettings, Renderer, expose
+from colonmatch.phantom.render import PaintedWall, wall_renderer
 from colonmatch.phantom.settings import PhantomSettings, preset_settings
 from colonmatch.phantom.sweep import polyp_frame, sweep_poses, target_fold
 from colonmatch.phantom.texture import make_texture
+from colonmatch.render.scope import LightSettings, ScopeRenderer, auto_gain, expose, vignette
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,7 +123,8 @@ def _write_video(tmp: Path, colon: Colon, mesh, settings: PhantomSettings, K: In
 
     texture = make_texture(colon.length_mm, float(colon.radius_knots_mm.mean()), settings.seed)
     light = LightSettings()
-    renderer = Renderer(mesh, texture, light)
+    renderer = wall_renderer(mesh, light)
+    paint = PaintedWall(mesh, texture)
     rng = np.random.default_rng([settings.seed, 41])
     times = np.arange(settings.n_frames) / settings.fps
     poses = sweep_poses(colon, settings, times)
@@ -130,8 +132,8 @@ def _write_video(tmp: Path, colon: Colon, mesh, settings: PhantomSettings, K: In
     write_tum(tmp / "trajectory_gt.txt", times, poses)
     (tmp / "depth_gt").mkdir()
     upper, lower = field_rows(settings)
-    vign_u = renderer.vignette(K, upper)
-    vign_l = None if lower is None else renderer.vignette(K, lower)
+    vign_u = vignette(K, light.vignetting, upper)
+    vign_l = None if lower is None else vignette(K, light.vignetting, lower)
     writer = h264_writer(tmp / "video.mp4", (settings.width, settings.height), settings.fps)
     apexes = [polyp_frame(colon, i)[1] for i in range(len(colon.polyps))]
     visible: list[list[int]] = [[] for _ in apexes]
@@ -144,18 +146,18 @@ def _write_video(tmp: Path, colon: Colon, mesh, settings: PhantomSettings, K: In
     # The two fields render in two threads: Open3D and numpy release the GIL in the heavy parts.
     pool = ThreadPoolExecutor(2)
     for k in range(settings.n_frames):
-        job_u = pool.submit(renderer.render, poses[k], K, rows=upper)
-        job_l = None if lower is None else pool.submit(renderer.render, poses_late[k], K, rows=lower)
-        rad_u, depth_u = job_u.result()
-        frame[upper] = rad_u * vign_u[..., None]
+        job_u = pool.submit(renderer.render, poses[k], K, paint, rows=upper)
+        job_l = None if lower is None else pool.submit(renderer.render, poses_late[k], K, paint,
+                                                       rows=lower)
+        upper_image = job_u.result()
+        frame[upper] = upper_image.radiance * vign_u[..., None]
         if job_l is not None:
-            frame[lower] = job_l.result()[0] * vign_l[..., None]
+            frame[lower] = job_l.result().radiance * vign_l[..., None]
         # Automatic gain: aims the median brightness, smoothed over time like a scope's AGC.
-        med = float(np.median(frame[..., 1][frame[..., 1] > 0])) if np.any(frame[..., 1] > 0) else 1.0
-        g = light.target_median / max(med, 1e-6)
+        g = auto_gain(frame, light)
         gain = g if gain is None else 0.75 * gain + 0.25 * g
         writer.send(np.ascontiguousarray(expose(frame, gain, light, rng)))
-        np.save(tmp / "depth_gt" / f"{k:06d}.npy", depth_u.astype(np.float32))
+        np.save(tmp / "depth_gt" / f"{k:06d}.npy", upper_image.depth_mm.astype(np.float32))
         for i, a in enumerate(apexes):
             if _sees(renderer, poses[k], K, a):
                 visible[i].append(k)
@@ -165,7 +167,7 @@ def _write_video(tmp: Path, colon: Colon, mesh, settings: PhantomSettings, K: In
     return visible
 
 
-def _sees(renderer: Renderer, T_world_cam: np.ndarray, K: Intrinsics, point: np.ndarray) -> bool:
+def _sees(renderer: ScopeRenderer, T_world_cam: np.ndarray, K: Intrinsics, point: np.ndarray) -> bool:
     """The point projects into the image (5 % margin) and nothing occludes it."""
     import cv2
 
@@ -182,7 +184,7 @@ def _sees(renderer: Renderer, T_world_cam: np.ndarray, K: Intrinsics, point: np.
     if not (mu <= uv[0] <= K.width - mu and mv <= uv[1] <= K.height - mv):
         return False
     eye = T_world_cam[:3, 3]
-    t = renderer.cast(eye[None], (point - eye)[None])["t_hit"][0]
+    t = renderer.mesh.cast_rays(eye[None], (point - eye)[None])["t_hit"][0]
     return bool(t > 0.995 - 0.3 / np.linalg.norm(point - eye))
 
 

@@ -178,12 +178,11 @@ def geodesic_from(points: np.ndarray, source: np.ndarray, k: int) -> np.ndarray:
 
 def write_crop(folder: str | Path, result: CropResult) -> None:
     """Write ``cloud.ply`` (points + normals) and ``crop.json`` into ``folder``."""
-    import open3d as o3d
+    from colonmatch.io.ply import write_cloud
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    if not o3d.io.write_point_cloud(str(folder / CLOUD_FILE), result.cloud):
-        raise OSError(f"{folder / CLOUD_FILE}: Open3D could not write the cloud")
+    write_cloud(folder / CLOUD_FILE, result.cloud)
     meta = {"fixation_world": [float(v) for v in result.fixation_world],
             "radius": float(result.radius), "camera_distance": float(result.camera_distance),
             "n_points": int(result.n_points), "radius_rule": result.radius_rule,

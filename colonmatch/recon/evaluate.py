@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from colonmatch.ctc.mesh import ColonMesh
 from colonmatch.errors import InputError
-from colonmatch.transforms import umeyama
+from colonmatch.transforms import similarity_parts, similarity_scale, umeyama
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -117,8 +118,8 @@ def ape_translation(T_ref: np.ndarray, T_est: np.ndarray, *, align: bool = True,
                              "poses, all at one position): Umeyama alignment is not possible")
         S = umeyama(p_est, p_ref, with_scale=correct_scale)
         if not align:       # evo's only_scale: the scale of the fit, no rotation or shift
-            S = np.diag([*(np.cbrt(np.linalg.det(S[:3, :3])),) * 3, 1.0])
-    scale = float(np.cbrt(np.linalg.det(S[:3, :3])))
+            S = np.diag([*(similarity_scale(S),) * 3, 1.0])
+    scale = float(similarity_scale(S))
     e = np.linalg.norm(p_est @ S[:3, :3].T + S[:3, 3] - p_ref, axis=1)
     n = len(e)
     return APEResult(rmse=float(np.sqrt(np.mean(e**2))), mean=float(np.mean(e)),
@@ -162,7 +163,7 @@ def align_trajectory(T_est: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
     """
     c_est, c_gt = T_est[:, :3, 3], T_gt[:, :3, 3]
     s = umeyama(c_est, c_gt)
-    scale = np.cbrt(np.linalg.det(s[:3, :3]))
+    scale = similarity_scale(s)
     L = max(float(np.linalg.norm(np.ptp(c_gt, axis=0))), 1e-9)
     src = [c_est] + [c_est + T_est[:, :3, k] * (L / scale) for k in range(3)]
     dst = [c_gt] + [c_gt + T_gt[:, :3, k] * L for k in range(3)]
@@ -171,9 +172,9 @@ def align_trajectory(T_est: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
 
 def apply_similarity(S: np.ndarray, T_world_cam: np.ndarray) -> np.ndarray:
     """Poses moved by a similarity; rotations stay orthonormal."""
-    scale = np.cbrt(np.linalg.det(S[:3, :3]))
+    _, R, _ = similarity_parts(S)
     out = T_world_cam.copy()
-    out[:, :3, :3] = (S[:3, :3] / scale) @ T_world_cam[:, :3, :3]
+    out[:, :3, :3] = R @ T_world_cam[:, :3, :3]
     out[:, :3, 3] = T_world_cam[:, :3, 3] @ S[:3, :3].T + S[:3, 3]
     return out
 
@@ -182,9 +183,8 @@ def absolute_trajectory_error(T_est: np.ndarray, T_gt: np.ndarray) -> tuple[floa
     """(ATE, path length of the truth) of index-matched poses (N, 4, 4), in the truth's units.
 
     The ATE is evo's (``evo_ape --align --correct_scale``, :func:`ape_translation`): RMSE of
-    the camera centres after the least-squares similarity on the centres alone. (Before
-    issue 15 the fit also used points along each camera's axes; that figure, at least as
-    large, is not the one papers report.)
+    the camera centres after the least-squares similarity on the centres alone, the figure
+    papers report (a fit that also used points along each camera's axes would give another).
     """
     path = float(np.linalg.norm(np.diff(T_gt[:, :3, 3], axis=0), axis=1).sum())
     return ape_translation(T_gt, T_est).rmse, path
@@ -200,19 +200,19 @@ class WallAccuracy:
     n_points: int
 
 
-def wall_accuracy(points: np.ndarray, scene, seen_wall: np.ndarray, *,
+def wall_accuracy(points: np.ndarray, wall: ColonMesh, seen_wall: np.ndarray, *,
                   cover_tol_mm: float = 1.0) -> WallAccuracy:
     """Score points (N, 3) against the true wall.
 
     Args:
-        scene: an ``open3d.t.geometry.RaycastingScene`` holding the true wall.
+        wall: the true wall (the phantom's printed mesh).
         seen_wall: (M, 3) true wall points that the cameras saw (the region to cover).
         cover_tol_mm: a seen-wall point is covered when a reconstructed point is this close.
     """
-    import open3d as o3d
     from scipy.spatial import cKDTree
 
-    d = scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
+    # The statistics are taken over Open3D's float32 distances (the widening is exact).
+    d = wall.distance(points).astype(np.float32)
     near, _ = cKDTree(points).query(seen_wall, distance_upper_bound=cover_tol_mm)
     return WallAccuracy(median_mm=float(np.median(d)), p90_mm=float(np.percentile(d, 90)),
                         coverage=float(np.isfinite(near).mean()), n_points=len(points))
@@ -272,20 +272,19 @@ def evaluate_case(case_dir, rec_dir, *, around_mm: float = 15.0) -> dict:
     _, T_gt = read_tum(case_dir / "trajectory_gt.txt")
     _, T_est = read_tum(rec_dir / "poses.txt")
     P = read_ply(rec_dir / "cloud.ply").points
-    out = {"poses": info.poses, "cost": info.settings["sweep"]["cost"]}
+    out = {"poses": info.poses, "cost": info.settings.sweep.cost}
     if info.tracked:
         S = align_trajectory(T_est, T_gt)
         P = P @ S[:3, :3].T + S[:3, 3]
         ate, path = absolute_trajectory_error(T_est, T_gt)
         out.update(ate_mm=ate, path_mm=path, ate_over_path=ate / path)
     mesh = o3d.io.read_triangle_mesh(str(case_dir / "phantom.stl"))
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    wall = ColonMesh.from_open3d(mesh)
     seen = seen_wall_points(case_dir, list(info.reference_frames), around_mm=around_mm,
                             centre=polyp.center_mm)
-    acc = wall_accuracy(P, scene, seen)
+    acc = wall_accuracy(P, wall, seen)
     near = np.linalg.norm(P - polyp.center_mm, axis=1) <= around_mm
-    acc_near = wall_accuracy(P[near], scene, seen) if near.sum() > 10 else None
+    acc_near = wall_accuracy(P[near], wall, seen) if near.sum() > 10 else None
     out.update(dataclasses.asdict(acc))
     if acc_near is not None:
         out.update(near_polyp_median_mm=acc_near.median_mm, near_polyp_p90_mm=acc_near.p90_mm)

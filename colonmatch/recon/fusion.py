@@ -5,7 +5,7 @@ reprojects onto agreeing depths in enough neighbours), back-projection to the wo
 voxel down-sampling, statistical outlier removal, normals oriented toward the cameras.
 
 The k-NN steps (outlier removal, normals) are nine tenths of the time; they give Open3D's
-results bit for bit, on the points reordered cell by cell for the cache (issue 17).
+results bit for bit, on the points reordered cell by cell for the cache.
 """
 
 from __future__ import annotations

@@ -22,6 +22,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from colonmatch.transforms import similarity_parts
+
 D = 3
 
 
@@ -114,9 +116,7 @@ def state_from_T(T: np.ndarray, X: np.ndarray, Y: np.ndarray,
     """Starting state from (B, 4, 4) similarities in normalised coordinates."""
     T = np.asarray(T, float).reshape(-1, 4, 4)
     B = len(T)
-    s = np.cbrt(np.linalg.det(T[:, :3, :3]))
-    R = T[:, :3, :3] / s[:, None, None]
-    t = T[:, :3, 3].copy()
+    s, R, t = similarity_parts(T)
     if sigma2 is None:
         sigma2 = initial_sigma2(X, s[:, None, None] * Y[None] @ R.transpose(0, 2, 1) + t[:, None])
     return CPDState(s, R, t, np.asarray(sigma2, float).reshape(B).copy(), np.full(B, np.nan),

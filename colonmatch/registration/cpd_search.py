@@ -1,6 +1,6 @@
 """Multi-start, coarse-to-fine rigid CPD over many patches, with pruning.
 
-The recipe (issue 5's trial): every start for a few iterations on subsampled clouds, the
+The recipe: every start for a few iterations on subsampled clouds, the
 best ``keep`` starts on to convergence at full resolution. Across patches, only those that
 can still win (and every polyp patch) are refined; the others keep their coarse sigma.
 ``prune=False`` refines every patch: the exhaustive run the benchmark compares against.

@@ -15,7 +15,7 @@ import dataclasses
 import numpy as np
 
 from colonmatch.registration.surface import Surface
-from colonmatch.transforms import apply_T, umeyama
+from colonmatch.transforms import apply_T, similarity_parts, similarity_scale, umeyama
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,7 +64,7 @@ def held_points(pv: PatchView, T: np.ndarray, settings: MatcherSettings) -> np.n
     """
     if pv.view_dir is None:
         return pv.points
-    scale = np.cbrt(np.linalg.det(T[:3, :3]))
+    scale = similarity_scale(T)
     facing = pv.normals @ (T[:3, :3] @ pv.view_dir / scale) > settings.facing_cos
     return pv.points[facing] if np.mean(facing) >= 0.5 else None
 
@@ -139,7 +139,7 @@ def surface_icp(surface: Surface, source: np.ndarray, T0: np.ndarray, *,
     :func:`surface_cost`, was tried: it changed no rank on the benchmark's misses.)
     """
     T = np.array(T0, float)
-    s0 = np.cbrt(np.linalg.det(T[:, :3, :3]))
+    s0 = similarity_scale(T)
     k = max(int(settings.trim * len(source)), 3)
     for _ in range(iterations):
         P = apply_T(T, source)                                  # (B, M, 3)
@@ -149,7 +149,7 @@ def surface_icp(surface: Surface, source: np.ndarray, T0: np.ndarray, *,
                      with_scale=settings.icp_scale)
         T = dT @ T
     if not settings.icp_scale:     # rigid steps only: keep the starting scale exactly
-        R = T[:, :3, :3] / np.cbrt(np.linalg.det(T[:, :3, :3]))[:, None, None]
+        _, R, _ = similarity_parts(T)
         T[:, :3, :3] = s0[:, None, None] * R
     return T
 
@@ -182,7 +182,7 @@ def surface_cost(surface: Surface, source: np.ndarray, T: np.ndarray, *,
 
     P = apply_T(T, source)                                      # (B, M, 3)
     _, d = surface.closest(P)
-    scale = np.cbrt(np.linalg.det(T[:, :3, :3]))
+    scale = similarity_scale(T)
     unit = s_ref / scale if settings.scale_invariant else np.ones(len(T))
     d = d * unit[:, None]
     fitness = np.mean(d < settings.cap_mm, axis=1)

@@ -6,6 +6,8 @@ import dataclasses
 
 import numpy as np
 
+from colonmatch.transforms import similarity_scale
+
 
 @dataclasses.dataclass(frozen=True)
 class RegistrationResult:
@@ -34,4 +36,4 @@ class RegistrationResult:
     @property
     def scale(self) -> float:
         """Scale of T_target_source (target mm per source unit)."""
-        return float(np.cbrt(np.linalg.det(self.T_target_source[:3, :3])))
+        return float(similarity_scale(self.T_target_source))

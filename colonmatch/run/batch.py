@@ -27,7 +27,8 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from colonmatch.errors import InputError
-from colonmatch.run.pipeline import POSE_MODES, RUN_METHODS, RunSettings
+from colonmatch.run.record import RUN_FILE
+from colonmatch.run.settings import POSE_MODES, RUN_METHODS, RunSettings
 
 TABLE_FIELDS = ("case", "poses", "method", "best_patch", "best_label", "correct_polyp", "correct_patch",
                 "correct_rank", "top1", "top5", "top1_reported", "sigma_correct_mm",
@@ -85,7 +86,7 @@ def _run_one(job: BatchJob, settings: RunSettings, record_paths: bool = False) -
     """One case on a worker; failures come back as an outcome, not an exception."""
     from colonmatch.run.pipeline import run_case
 
-    if (job.out / "run.json").is_file():
+    if (job.out / RUN_FILE).is_file():
         # Finished by an earlier attempt whose worker was lost before it could report.
         return _outcome(job, None)
     try:
@@ -126,13 +127,15 @@ def rows_of(result_dir: Path, case: str, poses: str, *,
             case_dir: str | Path | None = None) -> list[dict]:
     """Table rows of one finished result folder (one per method); ``case_dir``: where the
     case folder is, if not where run.json says (:meth:`RunRecord.path`)."""
-    from colonmatch.scoring import load_paper_figures, load_run_record, load_summary, target_polyp
+    from colonmatch.run.folders import ResultFolder
+    from colonmatch.run.record import load_paper_figures
+    from colonmatch.scoring import load_summary, target_polyp
 
-    summary = load_summary(result_dir / "score")
-    truth_polyp = target_polyp(load_run_record(result_dir).path("truth", result_dir,
-                                                                case_dir=case_dir))
+    folder = ResultFolder.open(result_dir)
+    summary = load_summary(folder.score)
+    truth_polyp = target_polyp(folder.input_path("truth", case_dir=case_dir))
     out = []
-    for f in load_paper_figures(result_dir):
+    for f in load_paper_figures(folder.root):
         s = summary[f.method]
         which = s.which_polyp
         out.append({
@@ -152,7 +155,7 @@ def rows_of(result_dir: Path, case: str, poses: str, *,
 
 
 def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequence[str] = ("track",),
-              methods: Sequence[str] = RUN_METHODS, scheduler: str | None = None, workers: int = 1,
+              methods: Sequence[str] = RUN_METHODS, scheduler: str | None = None, processes: int = 1,
               progress: bool = True, rescore: Sequence[str] = (), record_paths: bool = False,
               settings: RunSettings = RunSettings()) -> BatchResult:
     """Run every case with every pose mode; resumable; returns where the table is.
@@ -166,7 +169,7 @@ def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequen
         poses: pose modes for `run_case` (``gt``, ``track``, ``auto``).
         scheduler: address of a running Dask scheduler (``tcp://HOST:8786``), whose workers
             see the cases and ``out_dir`` under the same paths; None starts a LocalCluster
-            with ``workers`` single-threaded processes. An unreachable one is an InputError.
+            with ``processes`` single-threaded processes. An unreachable one is an InputError.
         rescore: methods to score again in the folders already finished (those whose
             recorded settings for the method are not the current ones).
         record_paths: each run names its inputs by absolute paths (`run_case`), and so do
@@ -190,7 +193,7 @@ def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequen
     for c in cases:
         for p in poses:
             res = out_dir / "cases" / f"{c.name}__{p}"
-            if (res / "run.json").is_file():
+            if (res / RUN_FILE).is_file():
                 skipped += 1
                 if rescore:
                     redo.append(BatchJob(c.resolve(), p, res.resolve()))
@@ -204,7 +207,7 @@ def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequen
 
         # One batch progress bar, not one per patch loop of every worker.
         score = dataclasses.replace(settings.score, progress=False)
-        with _client(scheduler, workers) as client:
+        with _client(scheduler, processes) as client:
             futures = {client.submit(_rescore_one, j, tuple(rescore),
                                      dataclasses.replace(settings, score=score), pure=False): j
                        for j in redo}
@@ -228,7 +231,7 @@ def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequen
 
 
 @contextlib.contextmanager
-def _client(scheduler: str | None, workers: int) -> Iterator:
+def _client(scheduler: str | None, processes: int) -> Iterator:
     """A Dask client of the scheduler at ``scheduler``, or of a LocalCluster it owns and closes.
 
     The scheduler's cluster is not ours: closing the client leaves it and its workers running.
@@ -236,7 +239,7 @@ def _client(scheduler: str | None, workers: int) -> Iterator:
     from dask.distributed import Client, LocalCluster
 
     if not scheduler:
-        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+        with LocalCluster(n_workers=processes, threads_per_worker=1, processes=True,
                           dashboard_address=None, host="127.0.0.1") as cluster, \
                 Client(cluster) as client:
             yield client
@@ -301,7 +304,7 @@ def _write_table(out_dir: Path, cases, poses, failed: list[dict]) -> Path:
     for c in cases:
         for p in poses:
             res = out_dir / "cases" / f"{c.name}__{p}"
-            if (res / "run.json").is_file():
+            if (res / RUN_FILE).is_file():
                 rows += rows_of(res, c.name, p, case_dir=c)
     for f in failed:
         rows.append({"case": Path(f["case"]).name, "poses": f["poses"], "status": f["reason"]})

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from colonmatch.run.pipeline import RunResult, RunSettings, run_case
+from colonmatch.run.pipeline import RunResult, run_case
+from colonmatch.run.settings import RunSettings
 
 
 def run_demo(out: str | Path = "demo_out", *, seed: int = 0, poses: str = "track",

@@ -9,61 +9,15 @@ stages one by one and give the same ``scores.csv``.
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 
-from colonmatch.ctc import CTCSettings
 from colonmatch.io.atomic import atomic_dir
-from colonmatch.recon import ReconSettings
-from colonmatch.recon.crop import CropSettings
-from colonmatch.registration.settings import ScoreSettings, resolve_score_settings
+from colonmatch.registration.settings import resolve_score_settings
 from colonmatch.run.case import find_case
+from colonmatch.run.settings import POSE_MODES, RunSettings, is_metric
 
-RUN_METHODS = ("matcher", "cpd", "icp-point", "icp-plane", "gicp")
 REVIEW_FILE = "review.json"           # the viewer's (viewer.review); kept by --overwrite
-POSE_MODES = ("auto", "track", "gt")            # or a TUM file (RunSettings.poses)
-INPUT_NAMES = ("ct", "frames", "intrinsics", "poses", "annotations", "truth",   # run.json
-               "lumen_mask")
-
-
-@dataclasses.dataclass(frozen=True)
-class RunSettings:
-    """Settings of the whole run; each stage keeps its own dataclass."""
-
-    poses: str = "auto"                 # auto | track | gt | path to a TUM file or COLMAP model
-    # How a given trajectory meets the frames (colonmatch.io.poses.PoseSource without its path):
-    # an EM tracker's file in m at its own rate, its sensor behind the tip, its own clock.
-    poses_format: str = "auto"          # auto | tum | colmap
-    poses_units: str = "mm"             # mm | m
-    T_sensor_cam: tuple[tuple[float, ...], ...] | None = None   # hand-eye, 4x4, mm
-    poses_time_offset_s: float = 0.0    # tracker clock - video clock
-    max_pose_gap_s: float = 0.1
-    series: str | None = None           # the DICOM series of a folder holding several
-    methods: tuple[str, ...] = RUN_METHODS
-    ctc: CTCSettings = CTCSettings()
-    recon: ReconSettings = ReconSettings()
-    crop: CropSettings = CropSettings()
-    score: ScoreSettings = ScoreSettings()
-    # Given poses (EM tracker, SLAM with scale, ground truth) are in mm: then the registration
-    # keeps scale 1, which separates patches far better than a free scale. Tracked poses from
-    # monocular video have a free scale, so it is estimated. "auto" decides by the poses.
-    metric_scale: str = "auto"          # auto | yes | no
-
-    def with_workers(self, workers: int | None) -> RunSettings:
-        """These settings on ``workers`` threads (plane sweep and scoring): the results are
-        the same bytes whatever the number (``ScoreSettings`` checks ``workers``; None: the
-        machine's cores)."""
-        r = dataclasses.replace
-        return r(self, recon=r(self.recon, sweep=r(self.recon.sweep, threads=workers)),
-                 score=r(self.score, workers=workers))
-
-
-def is_metric(settings: RunSettings, *, poses_given: bool) -> bool:
-    """The run's scale rule: given poses are metric unless the settings say otherwise."""
-    if settings.metric_scale != "auto":
-        return settings.metric_scale == "yes"
-    return poses_given
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,27 +46,17 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
     from colonmatch.ctc import extract_ctc
     from colonmatch.ctc.annotations import read_annotations
     from colonmatch.io.paths import recorded_path
-    from colonmatch.io.poses import PoseSource
     from colonmatch.recon import reconstruct
     from colonmatch.recon.crop import crop_to_dir
     from colonmatch.registration.methods import get_method
+    from colonmatch.run.record import RunInputs, RunRecord, write_paper_figures, write_run_record
     from colonmatch.run.report import case_preset, write_report
-    from colonmatch.scoring import (
-        RunRecord,
-        paper_figures,
-        score_to_dir,
-        target_polyp,
-        write_paper_figures,
-        write_run_record,
-    )
+    from colonmatch.scoring import paper_figures, score_to_dir, summarise_table, target_polyp
 
-    case = find_case(case_dir, poses=settings.poses, series=settings.series)
+    case = find_case(case_dir, poses=_pose_path(settings.poses, case_dir), series=settings.series)
     for m in settings.methods:       # unknown names fail before any work
         get_method(m)
-    pose_source = None if case.poses is None else PoseSource(
-        case.poses, format=settings.poses_format, units=settings.poses_units,
-        T_sensor_cam=settings.T_sensor_cam, time_offset_s=settings.poses_time_offset_s,
-        max_gap_s=settings.max_pose_gap_s)
+    pose_source = None if case.poses is None else settings.pose_source(case.poses)
     out_dir = Path(out_dir)
     timings: dict[str, float] = {}
     # The files run reads, not the case folder: a result may go inside it (case/result).
@@ -166,9 +110,9 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
         # The case as this folder names it, its inputs as the case folder does (run.json's
         # format); the final folder, not tmp, is what the paths are relative to.
         case_name = recorded_path(case.root, out_dir, absolute=record_paths)
-        named = {k: None if getattr(case, k) is None
-                 else recorded_path(getattr(case, k), case.root, absolute=record_paths)
-                 for k in INPUT_NAMES}
+        named = RunInputs(**{k: None if getattr(case, k) is None
+                             else recorded_path(getattr(case, k), case.root, absolute=record_paths)
+                             for k in RunInputs.names()})
         timings["report"] = 0.0          # the report's own table lists it; measured below
         report = write_report(tmp, table=table, figures=figures,
                               cloud_world=np.asarray(recon.cloud.points),
@@ -177,9 +121,9 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
                               case_name=case_name, diameters=diameters,
                               preset=case_preset(case.truth))
         timings["report"] = time.perf_counter() - t
-        resolved = json.loads(json.dumps(dataclasses.asdict(settings), default=str))
+        resolved = settings
         if settings.poses not in POSE_MODES:        # a TUM file: named as inputs.poses is
-            resolved["poses"] = named["poses"]
+            resolved = dataclasses.replace(settings, poses=named.poses)
         write_run_record(tmp, RunRecord(case=case_name, inputs=named, metric=metric,
                                         settings=resolved, timings_s=timings))
         # A reviewer's verdicts are the user's work, not ours to drop with --overwrite: they
@@ -188,4 +132,13 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
             import shutil
 
             shutil.copy2(out_dir / REVIEW_FILE, tmp / REVIEW_FILE)
-    return RunResult(out_dir, timings, table.summary(), figures, out_dir / report.name)
+    return RunResult(out_dir, timings, summarise_table(table), figures, out_dir / report.name)
+
+
+def _pose_path(poses: str, case_dir: str | Path) -> str:
+    """``RunSettings.poses`` as ``find_case`` takes it: a relative pose file not found from
+    the working folder but inside the case folder is the case's (as run.json names it)."""
+    if poses in POSE_MODES or Path(poses).is_absolute() or Path(poses).exists():
+        return poses
+    inside = Path(case_dir) / poses
+    return str(inside) if inside.exists() else poses

@@ -95,6 +95,8 @@ def write_report(out: Path, *, table, figures, cloud_world: np.ndarray, T_world_
         preset: the phantom preset of the case (:func:`case_preset`); the paper's own
             figures are quoted only for a ``paper`` phantom, the experiment they describe.
     """
+    from colonmatch.scoring.answers import summarise_table
+
     figs = out / "figures"
     figs.mkdir(exist_ok=True)
     ids = np.asarray(table.polyp_ids)
@@ -112,7 +114,7 @@ def write_report(out: Path, *, table, figures, cloud_world: np.ndarray, T_world_
         return f"patch {i}, {name(pid) if pid >= 0 else table.labels[i]}"
 
     lines = ["# colonmatch report", "", f"Case: `{case_name}`", ""]
-    summary = table.summary()
+    summary = summarise_table(table)
     truth = any(f.correct_patch is not None for f in figures)
     lines += ["## Which CTC structure is the OC view?", ""]
     if truth:

@@ -2,12 +2,12 @@
 
 A researcher who changes a method (or its settings) wants the batch table again without
 redoing the CTC and the reconstruction, which do not depend on it. The run's own
-``crop/cloud.ply`` and ``ctc/`` are scored again with those methods, at the scale rule the run
-used (``run.json``'s ``metric``), and their rows, transforms, summary and paper figures replace
-the old ones. The score folder is replaced atomically, then the paper figures, then run.json,
-which records what was rescored with which settings, so that a rerun skips what is current.
-The report pages (Markdown, HTML, PNG) keep the first run's figures: run the case again for
-those.
+``crop/cloud.ply`` and ``ctc/`` are scored again with those methods, with the scoring settings
+``run.json`` records (or those given) at the scale rule the run used (its ``metric``), and
+their rows, transforms, summary and paper figures replace the old ones. The score folder is
+replaced atomically, then the paper figures, then run.json, which records what was rescored
+with which settings, so that a rerun skips what is current. The report pages (Markdown, HTML,
+PNG) keep the first run's figures: run the case again for those.
 """
 
 from __future__ import annotations
@@ -18,43 +18,40 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from colonmatch.registration.settings import resolve_score_settings
-from colonmatch.run.pipeline import RunSettings
+from colonmatch.run.settings import RunSettings
 
 
 def method_fingerprint(settings: RunSettings, method: str, metric: bool) -> str:
     """What a rescore of ``method`` depends on: the scoring settings as run (JSON)."""
+    from colonmatch.settings import to_dict
+
     score = resolve_score_settings(settings.score, metric=metric)
     score = dataclasses.replace(score, progress=False, workers=1)   # how, not what
-    return json.dumps({"method": method, "score": dataclasses.asdict(score)}, sort_keys=True,
-                      default=str)
+    return json.dumps({"method": method, "score": to_dict(score)}, sort_keys=True)
 
 
 def rescore_result(result_dir: str | Path, methods: Sequence[str], *,
-                   settings: RunSettings = RunSettings(),
+                   settings: RunSettings | None = None,
                    case_dir: str | Path | None = None) -> list[str]:
     """Rescore ``methods`` in the finished run folder ``result_dir``; returns those redone
     (a method whose recorded fingerprint equals the current one is skipped).
 
     Args:
+        settings: whose ``score`` settings to rescore with; None: those ``run.json`` records
+            (:attr:`RunRecord.settings`), the ones the run was scored with.
         case_dir: the run's case folder, for its truth.json (the target polyp); default the
             one run.json names (:meth:`RunRecord.path`).
     """
     from colonmatch.errors import InputError
     from colonmatch.io.atomic import atomic_dir
-    from colonmatch.scoring import (
-        load_run_record,
-        load_score_dir,
-        paper_figures,
-        target_polyp,
-        write_paper_figures,
-        write_run_record,
-        write_score_dir,
-    )
+    from colonmatch.run.record import load_run_record, write_paper_figures, write_run_record
+    from colonmatch.scoring import load_score_dir, paper_figures, target_polyp, write_score_dir
     from colonmatch.scoring.exports import write_exports
     from colonmatch.scoring.score import score_files
 
     res = Path(result_dir)
     run = load_run_record(res)
+    settings = run.settings if settings is None else settings
     todo = [m for m in methods
             if run.rescored.get(m) != method_fingerprint(settings, m, run.metric)]
     if not todo:
@@ -62,7 +59,7 @@ def rescore_result(result_dir: str | Path, methods: Sequence[str], *,
     truth = run.path("truth", res, case_dir=case_dir)
     if truth is not None and not truth.is_file():
         # Without it the paper's figures would lose the correct polyp: say so, change nothing.
-        raise InputError(res / "run.json", f"the case's truth ({run.inputs['truth']} in case "
+        raise InputError(res / "run.json", f"the case's truth ({run.inputs.truth} in case "
                          f"{run.case}) is not found from here; pass the case folder, or run "
                          "the case with --record-paths")
     before = load_score_dir(res / "score")

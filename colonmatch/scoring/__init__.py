@@ -7,25 +7,20 @@ from colonmatch.scoring.answers import (
     correct_patch,
     paper_figures,
     summarise,
+    summarise_table,
     target_polyp,
 )
 from colonmatch.scoring.score import DEFAULT_METHODS, score, score_to_dir
 from colonmatch.scoring.store import (
-    MethodScores,
-    RunRecord,
-    ScoreTable,
-    load_paper_figures,
-    load_run_record,
+    ScoreSummary,
     load_score_dir,
+    load_score_settings,
     load_summary,
-    rank_of,
-    write_paper_figures,
-    write_run_record,
     write_score_dir,
 )
+from colonmatch.scoring.table import MethodScores, ScoreTable, rank_of
 
 __all__ = ["DEFAULT_METHODS", "Answer", "MethodScores", "MethodSummary", "PaperFigures",
-           "RunRecord", "ScoreTable", "correct_patch", "load_paper_figures", "load_run_record",
-           "load_score_dir", "load_summary", "paper_figures", "rank_of", "score", "score_to_dir",
-           "summarise", "target_polyp", "write_paper_figures", "write_run_record",
-           "write_score_dir"]
+           "ScoreSummary", "ScoreTable", "correct_patch", "load_score_dir", "load_score_settings",
+           "load_summary", "paper_figures", "rank_of", "score", "score_to_dir", "summarise",
+           "summarise_table", "target_polyp", "write_score_dir"]

@@ -2,7 +2,9 @@
 with margin and probability, the correct patch, the paper's Table 1, the target polyp.
 
 Worked out here once for every consumer (CLI, ``run``, ``batch``, ``rescore``, the report, the
-viewer); the files they are kept in belong to :mod:`colonmatch.scoring.store`.
+viewer) from the table of :mod:`colonmatch.scoring.table`; the files they are kept in belong
+to :mod:`colonmatch.scoring.store` (``summary.json``) and :mod:`colonmatch.run.record`
+(``paper_figures.json``).
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from colonmatch.scoring.store import MethodScores, ScoreTable
+from colonmatch.scoring.table import MethodScores, ScoreTable
 
 TEMPERATURE = 0.1        # of the softmax over log σ that gives an answer's probability
 
@@ -133,6 +135,11 @@ def summarise(m: MethodScores, polyp_ids: np.ndarray) -> MethodSummary:
         time_s=float(m.time_s), verdict=verdict(m.name, m.sigma, polyp_ids))
 
 
+def summarise_table(table: ScoreTable) -> dict[str, MethodSummary]:
+    """method → :class:`MethodSummary`, for every method of ``table`` in its order."""
+    return {m.name: summarise(m, table.polyp_ids) for m in table.methods}
+
+
 def describe(s: MethodSummary) -> str:
     """One line: the verdict, the best patch with its margin, and the best polyp."""
     b, w = s.best_patch, s.which_polyp
@@ -171,8 +178,8 @@ class PaperFigures:
     correct_patch: int | None
     correct_rank: int | None
     sigma_correct_mm: float | None
-    polyp_sigma_mm: dict             # polyp id → σ at its patch
-    polyp_ratio: dict                # polyp id → σ / σ at the correct polyp (None: unknown)
+    polyp_sigma_mm: dict[int, float]            # polyp id → σ at its patch
+    polyp_ratio: dict[int, float | None]        # polyp id → σ / σ at the correct polyp (None: unknown)
     ratio_other_polyp: float | None  # min over wrong polyps of σ / σ_correct
 
 

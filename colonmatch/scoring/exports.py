@@ -30,7 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from colonmatch.scoring.store import ScoreTable
+from colonmatch.scoring.table import ScoreTable
+from colonmatch.transforms import similarity_scale
 
 EXPORT_DIR = "slicer"
 TOP_K = 10
@@ -53,8 +54,9 @@ def write_exports(folder: str | Path, table: ScoreTable, *, cloud_path: str | Pa
     Returns:
         The ``slicer`` folder.
     """
-    from colonmatch.io.ply import read_ply
-    from colonmatch.scoring.score import read_cloud, validate_cloud
+    from colonmatch.io.cloud import read_cloud, validate_cloud
+    from colonmatch.io.ply import read_ply, write_ply
+    from colonmatch.scoring.answers import summarise_table
     from colonmatch.scoring.vertex_sigma import patch_interpolation
 
     out = Path(folder) / EXPORT_DIR
@@ -74,7 +76,7 @@ def write_exports(folder: str | Path, table: ScoreTable, *, cloud_path: str | Pa
     points, normals = validate_cloud(np.asarray(pcd.points), normals, source=str(cloud_path))
     # The cloud as scored, in its own frame: what transform_{method}.tfm moves in Slicer.
     write_vtp(out / "oc_cloud.vtp", points, None, {}, normals=normals, colors=colors)
-    summary = table.summary()
+    summary = summarise_table(table)
     for m in table.methods:
         write_candidates(out / f"candidates_{m.name}.mrk.json", table, m.name, top_k=top_k)
         if m.T_ct_oc is None:
@@ -82,7 +84,7 @@ def write_exports(folder: str | Path, table: ScoreTable, *, cloud_path: str | Pa
         patch = summary[m.name].verdict.patch_id
         T = np.asarray(m.T_ct_oc[patch], float)
         points_ct, normals_ct = register_cloud(T, points, normals)
-        write_ply_points(out / f"oc_cloud_{m.name}.ply", points_ct, normals_ct, colors=colors,
+        write_ply(out / f"oc_cloud_{m.name}.ply", points_ct, normals_ct, colors=colors,
                          comments=(f"SPACE={SPACE}", f"colonmatch: OC cloud in {FRAME}, "
                                    f"method {m.name}, patch {patch}"))
         write_vtp(out / f"oc_cloud_{m.name}.vtp", points_ct, None, {}, normals=normals_ct,
@@ -113,11 +115,6 @@ def register_cloud(T_ct_oc: np.ndarray, points_oc: np.ndarray,
 
 # ----- the transform: ITK .tfm and JSON -----
 
-def similarity_scale(T: np.ndarray) -> float:
-    """The uniform scale of a similarity 4×4 (the cube root of its linear part's determinant)."""
-    return float(np.cbrt(np.linalg.det(np.asarray(T, float)[:3, :3])))
-
-
 def write_transform(stem: Path, T_ct_oc: np.ndarray, *, method: str, patch_id: int,
                     sigma_mm: float, label: str, polyp_id: int) -> None:
     """``stem.tfm`` (ITK, written by SimpleITK) and ``stem.json`` for one fitted ``T_ct_oc``.
@@ -132,7 +129,7 @@ def write_transform(stem: Path, T_ct_oc: np.ndarray, *, method: str, patch_id: i
     write_itk_transform(tfm, np.linalg.inv(T))
     record = {
         "T_ct_oc": (T + 0.0).tolist(),      # + 0.0: no "-0.0" in the file
-        "scale": similarity_scale(T), "method": method,
+        "scale": float(similarity_scale(T)), "method": method,
         "patch_id": int(patch_id), "label": label,
         "polyp_id": None if polyp_id < 0 else int(polyp_id), "sigma_mm": sigma_mm,
         "frame": FRAME, "from": "OC cloud frame (reconstruction units)",
@@ -261,28 +258,6 @@ def write_vtp(path: Path, points: np.ndarray, faces: np.ndarray | None,
         for b in blocks:
             f.write(b)
         f.write(b"\n  </AppendedData>\n</VTKFile>\n")
-
-
-def write_ply_points(path: Path, points: np.ndarray, normals: np.ndarray | None = None, *,
-                     colors: np.ndarray | None = None, comments: tuple[str, ...] = ()) -> None:
-    """A point cloud as binary little-endian PLY: double x, y, z (and nx, ny, nz), uchar
-    red, green, blue; ``comments`` in the header (Slicer reads ``SPACE=LPS`` there)."""
-    fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
-    if normals is not None:
-        fields += [("nx", "<f8"), ("ny", "<f8"), ("nz", "<f8")]
-    if colors is not None:
-        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
-    v = np.zeros(len(points), fields)
-    v["x"], v["y"], v["z"] = np.asarray(points, float).T
-    if normals is not None:
-        v["nx"], v["ny"], v["nz"] = np.asarray(normals, float).T
-    if colors is not None:
-        v["red"], v["green"], v["blue"] = np.asarray(colors, np.uint8).T
-    ply_type = {"<f8": "double", "u1": "uchar"}
-    head = ["ply", "format binary_little_endian 1.0", *(f"comment {c}" for c in comments),
-            f"element vertex {len(points)}", *(f"property {ply_type[t]} {n}" for n, t in fields),
-            "end_header"]
-    path.write_bytes(("\n".join(head) + "\n").encode("ascii") + v.tobytes())
 
 
 def _q(text: str) -> str:

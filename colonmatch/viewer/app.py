@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from colonmatch.ctc.mesh import ColonMesh
 from colonmatch.viewer.access import AccessPolicy, guarded_server, page_url, wait_until_interrupted
 from colonmatch.viewer.batch import BatchBrowser, is_batch_dir, load_batch
 from colonmatch.viewer.cameras import OcCameras
@@ -39,6 +40,7 @@ class ViewerApp:
         scale: the colour scale of the heatmap.
         selected: the inspected patch index.
         scene, cameras, gui, picker: the parts (``viewer.scene``, ``.cameras``, ``.gui``, ``.picking``).
+        colon: the colon mesh and its one ray-casting scene (picking, residuals, endoscopy).
         open_time_s: seconds from ``serve`` being called to the scene and panels being ready.
         token: the secret the WebSocket URL must carry (``viewer.access``), or None.
     """
@@ -57,7 +59,10 @@ class ViewerApp:
                                 on_marker_click=lambda ev: self._on_marker_click(ev),
                                 on_mesh_click=lambda ev: self._on_mesh_click(ev))
         self.cameras = OcCameras(server, data, settings, lock=self._lock)
-        self.picker = MeshPicker(data.vertices, data.faces, data.centers_mm)
+        # One ray-casting scene over the colon (built on its first query) for picking, the
+        # residuals and the virtual endoscopy.
+        self.colon = ColonMesh(data.vertices, data.faces, data.vertex_normals)
+        self.picker = MeshPicker(self.colon, data.centers_mm)
         self.scope = self.ct = None
         self.panel_notes: list[str] = []    # why a checking panel is missing (shown in Notes)
         self.gui = ControlPanel(server.gui, data, settings, first, self.selected, self.scale,
@@ -72,7 +77,8 @@ class ViewerApp:
         # The reviewer's verdict on the answer, saved to review.json (viewer.review).
         from colonmatch.viewer.review import ReviewPanel, review_summary
 
-        self.review = ReviewPanel(server.gui, data.root, review_summary(data.root, data.summary),
+        root = data.folder.root
+        self.review = ReviewPanel(server.gui, root, review_summary(root, data.summary),
                                   method=self.method)
 
     # ----- public API (what the GUI handlers call; tests drive them too) -----
@@ -233,7 +239,7 @@ class ViewerApp:
         if self.gui.residual_colours.value:
             from colonmatch.viewer.residuals import ResidualScale
 
-            colour_by = lambda p: ResidualScale().rgb(self._surface_distance(p))  # noqa: E731
+            colour_by = lambda p: ResidualScale().rgb(self.colon.distance(p))  # noqa: E731
         self.scene.show_selection(k, m.T_ct_oc[k] if m.T_ct_oc is not None else None,
                                   show_cloud=self.gui.show_cloud.value, colour_by=colour_by)
         self.gui.show_selection(m, k)
@@ -245,9 +251,10 @@ class ViewerApp:
     def _add_inspect_panels(self, gui) -> None:
         """The scope-vs-CT and CT-slice folders, when the result has what they need."""
         from colonmatch.errors import InputError
-        from colonmatch.viewer.endoscopy import FrameReader, VirtualEndoscope, load_sweep
+        from colonmatch.viewer.endoscopy import VirtualEndoscope
         from colonmatch.viewer.inspect_panels import CTPanel, ScopePanel
         from colonmatch.viewer.slices import WINDOWS, CTSlices, read_result_ct
+        from colonmatch.viewer.sweep import FrameReader, load_sweep
 
         d = self.data
         try:
@@ -257,10 +264,9 @@ class ViewerApp:
         else:
             self.panel_notes.extend(sweep.notes)
             frames = FrameReader(sweep) if sweep.source is not None else None
-            self.scope = ScopePanel(gui, sweep, VirtualEndoscope(d.vertices, d.faces,
-                                                                 d.vertex_normals), frames)
+            self.scope = ScopePanel(gui, sweep, VirtualEndoscope(self.colon), frames)
         notes: list[str] = []
-        ct = read_result_ct(d.root, notes=notes)
+        ct = read_result_ct(d, notes=notes)
         self.panel_notes.extend(notes)
         if ct is not None:
             self.ct = CTPanel(gui, CTSlices(ct), tuple(WINDOWS))
@@ -269,13 +275,6 @@ class ViewerApp:
 
             with gui.add_folder("Not shown", expand_by_default=False):
                 gui.add_markdown("\n".join(f"- {plain_markdown(n)}" for n in self.panel_notes))
-
-    def _surface_distance(self, points_ct: np.ndarray) -> np.ndarray:
-        if getattr(self, "_distance", None) is None:
-            from colonmatch.viewer.residuals import SurfaceDistance
-
-            self._distance = SurfaceDistance(self.data.vertices, self.data.faces)
-        return self._distance(points_ct)
 
     def _update_scope(self) -> None:
         if self.scope is None:
@@ -295,20 +294,9 @@ class ViewerApp:
             from colonmatch.viewer.residuals import ResidualScale
 
             points = apply_T(m.T_ct_oc[k], d.cloud_oc)
-            colours = ResidualScale().rgb(self._surface_distance(points))
-        self.ct.update(d.centers_mm[k], patch_points_mm=self._patch_points(k),
+            colours = ResidualScale().rgb(self.colon.distance(points))
+        self.ct.update(d.centers_mm[k], patch_points_mm=d.patches.points(k),
                        oc_points_mm=points, oc_colors=colours)
-
-    def _patch_points(self, k: int) -> np.ndarray | None:
-        if getattr(self, "_patches", None) is None:
-            from colonmatch.ctc import load_patches
-            from colonmatch.viewer.data import find_result
-
-            try:
-                self._patches = load_patches(find_result(self.data.root).ctc)
-            except Exception:            # the outline is a help, not a requirement
-                self._patches = False
-        return self._patches.points(k) if self._patches else None
 
     def _send_scope_png(self, client) -> None:
         png = self.scope.side_by_side_png() if self.scope is not None else None

@@ -119,7 +119,7 @@ def load_batch(folder: str | Path) -> BatchData:
     Raises:
         InputError: naming results.csv when it is missing or not a batch table.
     """
-    from colonmatch.viewer.data import Readable
+    from colonmatch.run.folders import Readable
     from colonmatch.viewer.review import load_review
 
     root = Path(folder)

@@ -11,9 +11,9 @@ import threading
 
 import numpy as np
 
-from colonmatch.transforms import R_to_quat
+from colonmatch.transforms import R_to_quat, registered_camera
 from colonmatch.viewer.data import ResultData
-from colonmatch.viewer.geometry import frustum_unit, rotation_and_scale
+from colonmatch.viewer.geometry import frustum_unit
 from colonmatch.viewer.settings import ViewSettings
 
 
@@ -49,17 +49,16 @@ class OcCameras:
             if cam is None or T_ct_oc is None:
                 return
             with_images = self._frames_loaded()
-            R, s = rotation_and_scale(T_ct_oc[:3, :3])
             fov = float(cam.fov_y if cam.fov_y is not None else np.deg2rad(60))
             for j in self._frustum_indices():
-                T = cam.T_oc_cam[j]
-                q = R_to_quat(R @ rotation_and_scale(T[:3, :3])[0])
+                T = registered_camera(T_ct_oc, cam.T_oc_cam[j])
+                q = R_to_quat(T[:3, :3])
                 self.handles.append(self.server.scene.add_camera_frustum(
                     f"/oc/cameras/{j:05d}", fov=fov, aspect=float(cam.aspect),
                     scale=self.settings.frustum_depth_mm * frustum_unit(fov, float(cam.aspect)),
                     thickness=0.05, color=(255, 255, 255),
                     image=self._images.get(int(j)) if with_images else None, wxyz=(q[3], q[0], q[1], q[2]),
-                    position=s * R @ T[:3, 3] + T_ct_oc[:3, 3]))
+                    position=T[:3, 3]))
 
     def stop(self) -> None:
         """Wait for the decoding thread (so that no redraw reaches a stopped server)."""

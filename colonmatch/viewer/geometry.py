@@ -1,8 +1,13 @@
-"""Geometry helpers of the viewer: cameras, frusta, similarity transforms, marker mesh (CT mm)."""
+"""Geometry helpers of the viewer: cameras, frusta, marker mesh (CT mm)."""
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
+
+from colonmatch.io.intrinsics import Intrinsics
+from colonmatch.transforms import R_to_quat
 
 
 def overview_camera(vertices: np.ndarray, facing: np.ndarray | None = None
@@ -42,14 +47,39 @@ def frustum_unit(fov: float, aspect: float) -> float:
     return float(np.cbrt(np.tan(fov / 2) ** 2 * aspect / 3))
 
 
-def rotation_and_scale(A: np.ndarray) -> tuple[np.ndarray, float]:
-    """Nearest rotation R and uniform scale s with A ≈ s·R (similarity transforms)."""
-    U, S, Vt = np.linalg.svd(A)
-    R = U @ Vt
-    if np.linalg.det(R) < 0:
-        U[:, -1] *= -1
-        R = U @ Vt
-    return R, float(S.mean())
+class ViewerCamera(NamedTuple):
+    """A viser client camera (``client.camera``), in the scene's CT mm.
+
+    viser 1.1.1 (``viser/_viser.py``, ``CameraHandle``) follows OpenCV: ``wxyz`` is the
+    rotation R of ``P_world = R·p_camera + position``, with the camera looking along its +z,
+    its up being −y and its right +x; ``fov`` is the *vertical* field of view in radians.
+    Setting ``wxyz`` moves ``look_at`` along +z and keeps the old up direction where it can,
+    so set ``position``, then ``up_direction``, then ``look_at`` (``look_at`` after
+    ``position``: a position update drags ``look_at`` along), then ``fov``.
+    """
+
+    position: np.ndarray       # (3,) camera centre
+    wxyz: np.ndarray           # (4,) scalar-first quaternion of R_ct_cam
+    fov_y: float               # radians, vertical
+    look_at: np.ndarray        # (3,) a point ahead on the optical axis
+    up_direction: np.ndarray   # (3,) −y of the camera
+
+
+def viewer_camera(T_ct_cam: np.ndarray, intrinsics: Intrinsics, *,
+                  look_distance_mm: float = 20.0) -> ViewerCamera:
+    """viser's camera for "fly to the registered scope": pose, look-at and vertical fov.
+
+    viser's camera is an ideal pinhole with a centred principal point: the fov is the one
+    that shows the frame's full height, ``2·atan(H / 2 / fy)`` (the processed frame's;
+    the field and resize change ``H`` and ``fy`` alike). The browser's own aspect ratio
+    decides the horizontal extent.
+    """
+    T = np.asarray(T_ct_cam, float)
+    q = R_to_quat(T[:3, :3])                       # (x, y, z, w)
+    position = T[:3, 3].copy()
+    fov = intrinsics.fov_y
+    return ViewerCamera(position=position, wxyz=np.array([q[3], q[0], q[1], q[2]]), fov_y=fov,
+                        look_at=position + look_distance_mm * T[:3, 2], up_direction=-T[:3, 1])
 
 
 def icosphere() -> tuple[np.ndarray, np.ndarray]:

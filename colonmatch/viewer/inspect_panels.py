@@ -1,11 +1,11 @@
 """The panels that check a match against the CT: the scope's frame beside the virtual
 endoscopy from the registered camera, and the CT slices through the patch.
 
-``ScopePanel`` (issue 16, items 1, 2, 6): for the selected patch and method, frame ``j`` of the
-sweep and the CTC colon rendered from that frame's camera placed by the patch's ``T_ct_oc``
-(``viewer.endoscopy``), shown stacked, blended or flickering, with the line-up figure; the
-viewer camera can jump to the registered scope, and the pair downloads as a PNG.
-``CTPanel`` (item 3): axial, coronal and sagittal slices through the patch centre with the
+``ScopePanel``: for the selected patch and method, frame ``j`` of the sweep and the CTC colon
+rendered from that frame's camera placed by the patch's ``T_ct_oc`` (``viewer.endoscopy``),
+shown stacked, blended or flickering, with the line-up figure; the viewer camera can jump to
+the registered scope, and the pair downloads as a PNG.
+``CTPanel``: axial, coronal and sagittal slices through the patch centre with the
 patch and the registered OC points (coloured by their distance to the wall) drawn on them.
 
 Both build their handles and redraw from what the app passes in (``viewer.app``); the heavy
@@ -19,15 +19,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from colonmatch.viewer.endoscopy import (
-    FrameReader,
-    Sweep,
-    VirtualEndoscope,
-    blend,
-    image_lineup,
-    side_by_side,
-    viewer_camera,
-)
+from colonmatch.viewer.endoscopy import VirtualEndoscope
+from colonmatch.viewer.geometry import viewer_camera
+from colonmatch.viewer.lineup import blend, image_lineup, side_by_side
+from colonmatch.viewer.sweep import FrameReader, Sweep
 
 SHOW_MODES = ("stacked", "blend", "flicker")
 FLICKER_S = 0.6
@@ -55,7 +50,7 @@ class ScopePanel:
 
     Args:
         gui: the server's ``gui`` API.
-        sweep: the OC sweep (``viewer.endoscopy.load_sweep``).
+        sweep: the OC sweep (``viewer.sweep.load_sweep``).
         endoscope: the CTC colon's ray-casting scene.
         frames: the sweep's frames, or None when the video is not readable (renderings only).
         display_width_px: the images are upscaled to at least this width for the panel.

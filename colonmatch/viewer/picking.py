@@ -4,33 +4,24 @@ from __future__ import annotations
 
 import numpy as np
 
+from colonmatch.ctc.mesh import ColonMesh
+
 
 class MeshPicker:
-    """Ray casting on the colon mesh (Open3D ``RaycastingScene``, built on the first click).
+    """Ray casting on the colon (its :class:`colonmatch.ctc.mesh.ColonMesh`, whose scene is
+    built on the first query and shared with the residuals and the virtual endoscopy).
 
     Args:
-        vertices: (V, 3) mesh vertices, CT mm.
-        faces: (F, 3) vertex indices.
+        mesh: the colon, CT mm.
         centers_mm: (P, 3) patch centres; a hit picks the nearest.
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, centers_mm: np.ndarray):
-        self.vertices, self.faces, self.centers_mm = vertices, faces, centers_mm
-        self._scene = None
+    def __init__(self, mesh: ColonMesh, centers_mm: np.ndarray):
+        self.mesh, self.centers_mm = mesh, centers_mm
 
     def hit(self, origin: np.ndarray, direction: np.ndarray) -> np.ndarray | None:
         """The first point where the ray meets the colon wall, or None if it misses."""
-        import open3d as o3d
-
-        if self._scene is None:
-            scene = o3d.t.geometry.RaycastingScene()
-            scene.add_triangles(o3d.core.Tensor(self.vertices.astype(np.float32)),
-                                o3d.core.Tensor(self.faces.astype(np.uint32)))
-            self._scene = scene
-        origin, direction = np.asarray(origin, float), np.asarray(direction, float)
-        ray = o3d.core.Tensor(np.concatenate([origin, direction])[None].astype(np.float32))
-        t = float(self._scene.cast_rays(ray)["t_hit"].numpy()[0])
-        return origin + t * direction if np.isfinite(t) else None
+        return self.mesh.first_hit(origin, direction)
 
     def patch(self, origin: np.ndarray, direction: np.ndarray) -> int | None:
         """The patch whose centre is nearest to the ray's hit, or None if it misses."""

@@ -16,51 +16,21 @@ import html
 
 import numpy as np
 
+from colonmatch.ctc.mesh import ColonMesh
 from colonmatch.registration.matcher import MatcherSettings
 from colonmatch.viewer.colors import NAN_RGB, ColorScale
 
-__all__ = ["RESIDUAL_CAP_MM", "DivergingScale", "ResidualScale", "SurfaceDistance",
-           "difference_scale", "point_residuals_mm", "sigma_difference"]
+__all__ = ["RESIDUAL_CAP_MM", "DivergingScale", "ResidualScale", "difference_scale",
+           "point_residuals_mm", "sigma_difference"]
 
 RESIDUAL_CAP_MM = MatcherSettings().cap_mm
 
 
-class SurfaceDistance:
-    """Unsigned distance to a triangle mesh (Open3D ``RaycastingScene``, built once): keep one
-    per colon and query it for every patch and method.
-
-    Args:
-        vertices: (V, 3) mesh vertices, CT mm.
-        faces: (F, 3) vertex indices.
-    """
-
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
-        import open3d as o3d
-
-        vertices, faces = np.asarray(vertices), np.asarray(faces)
-        if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
-            raise ValueError(f"expected (V, 3) vertices and (F, 3) faces, got {vertices.shape} "
-                             f"and {faces.shape}")
-        if len(faces) == 0 or faces.min() < 0 or faces.max() >= len(vertices):
-            raise ValueError("the mesh has no triangles, or faces index past its vertices")
-        self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)),
-                                  o3d.core.Tensor(faces.astype(np.uint32)))
-
-    def __call__(self, points: np.ndarray) -> np.ndarray:
-        """(M, 3) points, CT mm → (M,) float64 distance to the nearest point of the mesh, mm."""
-        import open3d as o3d
-
-        points = np.asarray(points, np.float32).reshape(-1, 3)
-        if len(points) == 0:
-            return np.zeros(0)
-        return self._scene.compute_distance(o3d.core.Tensor(points)).numpy().astype(np.float64)
-
-
 def point_residuals_mm(points_ct: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(M,) unsigned distance of each registered OC point (``T_ct_oc`` applied, CT mm) to the
-    CTC surface (V, 3) / (F, 3); one-off form of :class:`SurfaceDistance`."""
-    return SurfaceDistance(vertices, faces)(points_ct)
+    CTC surface (V, 3) / (F, 3); one-off form of :meth:`colonmatch.ctc.mesh.ColonMesh.distance`
+    (keep one ``ColonMesh`` per colon to query it for every patch and method)."""
+    return ColonMesh(vertices, faces).distance(points_ct)
 
 
 def _bar_html(rgb, values: np.ndarray, ticks: list[tuple[float, str]], lo: float, hi: float,

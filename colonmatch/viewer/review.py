@@ -108,9 +108,9 @@ class Review:
 
 def review_path(result_dir: str | Path) -> Path:
     """``review.json`` of a result folder (or of its score folder: the one beside it)."""
-    from colonmatch.viewer.data import find_result
+    from colonmatch.run.folders import ResultFolder
 
-    return find_result(result_dir).result_dir / REVIEW_FILE
+    return ResultFolder.open(result_dir).root / REVIEW_FILE
 
 
 def review_summary(result_dir: str | Path, computed: dict | None = None) -> dict:
@@ -118,11 +118,11 @@ def review_summary(result_dir: str | Path, computed: dict | None = None) -> dict
     (``colonmatch.scoring.store.load_summary``); ``computed`` (the viewer's, worked out from
     scores.csv the same way) stands in where summary.json is missing, unreadable or older
     than verdicts."""
+    from colonmatch.run.folders import ResultFolder
     from colonmatch.scoring.store import load_summary
-    from colonmatch.viewer.data import find_result
 
     try:
-        stored = load_summary(find_result(result_dir).score)
+        stored = load_summary(ResultFolder.open(result_dir).score)
     except InputError:
         stored = {}
     out = dict(computed or {})

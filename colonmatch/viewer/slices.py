@@ -5,9 +5,9 @@ The CT is read by reference from the run's inputs (``run.json``, or the name ``c
 records) through :func:`colonmatch.io.ct.read_ct` (SimpleITK; it checks the file and reads no
 patient field). Nothing here writes it anywhere.
 
-Planes are cut in the CT's physical frame (LPS mm, DESIGN.md: +x patient left, +y posterior,
-+z superior), not along the voxel axes, so a tilted or flipped image still gives true axial,
-coronal and sagittal planes. They are oriented as radiologists read them (radiological
+Planes are cut in the CT's physical frame (LPS mm, docs/design.md: +x patient left,
++y posterior, +z superior), not along the voxel axes, so a tilted or flipped image still gives
+true axial, coronal and sagittal planes. They are oriented as radiologists read them (radiological
 convention, :data:`PLANES`):
 
 - axial, seen from the feet: the patient's right on the image left, anterior up;
@@ -23,7 +23,6 @@ plane's column and row directions; the centre itself lies on pixel (px // 2, px 
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import numpy as np
@@ -329,19 +328,14 @@ def _hull(img: np.ndarray, rows: np.ndarray, cols: np.ndarray, rgb) -> None:
         _dots(img, p[:, 1], p[:, 0], rgb, 0)
 
 
-# ----- finding the run's CT -----
+# ----- the run's CT -----
 
-def find_ct(result_dir: str | Path, *, notes: list[str] | None = None
-            ) -> tuple[Path, str | None] | None:
-    """The run's CT and its DICOM series (None: the only one, or a single file), by reference.
-
-    From ``run.json`` (its ``ct`` input and ``settings["series"]``), else from the CT name
-    ``ctc/ctc.json`` records, looked for in the case folder and the result folder. Only a CT
-    inside the result folder or the recorded case folder is taken: the viewer reads nothing
-    else (:class:`viewer.data.Readable`).
+def find_ct(result, *, notes: list[str] | None = None) -> tuple[Path, str | None] | None:
+    """The run's CT and its DICOM series (None: the only one, or a single file), by reference
+    (:meth:`colonmatch.run.folders.ResultFolder.ct`): only a CT the viewer may read.
 
     Args:
-        result_dir: the result folder (or its score folder).
+        result: the result folder (or its score folder), a ``ResultFolder`` or a ``ResultData``.
         notes: where the reason goes when no CT is found (the viewer's Notes); it names inputs
             as the run's records do, never by an absolute path.
 
@@ -349,71 +343,25 @@ def find_ct(result_dir: str | Path, *, notes: list[str] | None = None
         (path, series), or None when the CT cannot be found (never an exception: the CT is an
         optional input of the viewer).
     """
-    from colonmatch.scoring.store import load_run_record
-    from colonmatch.viewer.data import Readable
+    from colonmatch.viewer.data import result_folder
 
-    root = _result_root(result_dir)
-    roots, reasons, series = [root.resolve()], [], None
-    if (root / "run.json").is_file():
-        try:
-            record = load_run_record(root)
-            case = record.path("case", root)
-            given = record.inputs.get("ct") if isinstance(record.inputs, dict) else None
-            series = record.settings.get("series") if isinstance(record.settings, dict) else None
-        except (InputError, TypeError, AttributeError) as exc:
-            reasons.append(f"run.json unread ({getattr(exc, 'problem', exc)})")
-        else:
-            series = None if series is None else str(series)
-            roots.append(case)
-            if not isinstance(given, str) or not given:
-                reasons.append("run.json names no CT")
-            else:
-                path = record.path("ct", root)
-                readable = Readable(tuple(roots))
-                if path.exists() and readable.allows(path):
-                    return path, series
-                reasons.append(f"run.json's CT {Path(given).name} is "
-                               + ("outside the result and case folders: not read" if path.exists()
-                                  else "not where run.json names it (the case folder moved?)"))
-    else:
-        reasons.append("no run.json")
-    name = _ctc_source(root / "ctc" / "ctc.json")
-    if name:
-        readable = Readable(tuple(roots))
-        for base in reversed(roots):            # the case folder first, where `run` found it
-            path = base / name
-            if path.exists() and readable.allows(path):
-                return path, series
-        reasons.append(f"ctc.json's CT {name} is in neither the case nor the result folder")
-    if notes is not None:
-        notes.append("no CT slices: " + "; ".join(reasons))
-    return None
-
-
-def _result_root(result_dir: str | Path) -> Path:
-    """The result folder, given it or its score folder (the one holding scores.csv)."""
-    root = Path(result_dir)
-    if not (root / "run.json").exists() and (root / "scores.csv").is_file():
-        return root.parent
-    return root
-
-
-def _ctc_source(path: Path) -> str | None:
-    """The CT name ctc.json records (its file name alone), or None."""
     try:
-        source = json.loads(path.read_text(encoding="utf-8")).get("source")
-    except (OSError, UnicodeDecodeError, ValueError, AttributeError):
+        folder = result_folder(result)
+    except InputError as exc:
+        if notes is not None:
+            notes.append(f"no CT slices: {exc.problem}")
         return None
-    return Path(source).name if isinstance(source, str) and Path(source).name else None
+    return folder.ct(notes)
 
 
-def read_result_ct(result_dir: str | Path, *, notes: list[str] | None = None) -> CTVolume | None:
+def read_result_ct(result, *, notes: list[str] | None = None) -> CTVolume | None:
     """The run's CT read (:func:`find_ct`, then :func:`colonmatch.io.ct.read_ct`), or None with
     the reason in ``notes``: not found, unreadable, or not on the grid ``ctc/ctc.json`` says
     the colon was meshed from (another scan or series: the slices would not show the patch)."""
     from colonmatch.io.ct import read_ct
+    from colonmatch.viewer.data import result_folder
 
-    found = find_ct(result_dir, notes=notes)
+    found = find_ct(result, notes=notes)
     if found is None:
         return None
     path, series = found
@@ -425,7 +373,8 @@ def read_result_ct(result_dir: str | Path, *, notes: list[str] | None = None) ->
             problem = exc.problem.replace(str(path), path.name)
             notes.append(f"no CT slices: {path.name}: {problem}")
         return None
-    problem = _grid_mismatch(ct, _result_root(result_dir) / "ctc" / "ctc.json")
+    record = result_folder(result).ctc_record()
+    problem = None if record is None else _grid_mismatch(ct, record.ct)
     if problem:
         if notes is not None:
             notes.append(f"no CT slices: {path.name} is not the CT the colon was meshed from "
@@ -434,16 +383,12 @@ def read_result_ct(result_dir: str | Path, *, notes: list[str] | None = None) ->
     return ct
 
 
-def _grid_mismatch(ct: CTVolume, ctc_json: Path) -> str | None:
-    """How ``ct``'s grid differs from the one ctc.json records (tolerances of
-    :data:`colonmatch.io.ct.GRID_TOLERANCE`); None when it agrees or nothing is recorded."""
-    try:
-        grid = json.loads(ctc_json.read_text(encoding="utf-8"))["ct"]
-        shape = tuple(int(v) for v in grid["shape_xyz"])
-        spacing, origin = np.array(grid["spacing_xyz"], float), np.array(grid["origin_xyz"], float)
-        direction = np.array(grid["direction"], float).reshape(3, 3)
-    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
-        return None
+def _grid_mismatch(ct: CTVolume, grid) -> str | None:
+    """How ``ct``'s grid differs from ``grid`` (ctc.json's :class:`colonmatch.ctc.record.CTGrid`;
+    tolerances of :data:`colonmatch.io.ct.GRID_TOLERANCE`); None when it agrees."""
+    shape = tuple(int(v) for v in grid.shape_xyz)
+    spacing, origin = np.array(grid.spacing_xyz, float), np.array(grid.origin_xyz, float)
+    direction = np.array(grid.direction, float).reshape(3, 3)
     if shape != tuple(ct.shape_xyz):
         return f"size {'x'.join(map(str, ct.shape_xyz))}, the colon's CT {'x'.join(map(str, shape))}"
     if np.any(np.abs(ct.spacing_xyz - spacing) > GRID_TOLERANCE["spacing"] * spacing):

@@ -22,7 +22,7 @@ def plane_homography(K_ref: np.ndarray, K_view: np.ndarray, T_view_ref: np.ndarr
     """Homography taking reference pixels to view pixels through the plane z_ref = depth.
 
     A point on the plane nᵀX = d (n = e_z) maps as X_view = R X + t = (R + t nᵀ/d) X, so
-    H = K_view (R + t nᵀ/d) K_ref⁻¹ (the issue's R − t nᵀ/d is the nᵀX + d = 0 convention).
+    H = K_view (R + t nᵀ/d) K_ref⁻¹ (the form R − t nᵀ/d belongs to the nᵀX + d = 0 convention).
     """
     R, t = T_view_ref[:3, :3], T_view_ref[:3, 3]
     n = np.array([0.0, 0.0, 1.0])
