@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import numbers
 import types
 import typing
 from pathlib import Path
@@ -22,6 +23,12 @@ from typing import Any, TypeVar
 from colonmatch.errors import InputError
 
 T = TypeVar("T")
+
+
+def is_whole(value: Any) -> bool:
+    """``value`` is an integer (numpy's too), not a bool: the test of every count and seed
+    a settings class checks in its ``__post_init__``."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
 def to_dict(obj: Any) -> Any:

@@ -233,8 +233,8 @@ def test_run_outputs_name_no_patient_path(patient_case, tmp_path):
     from colonmatch.errors import InputError
     from colonmatch.recon.record import load_recon_record
     from colonmatch.run import run_case
-    from colonmatch.run.rescore import rescore_result
     from colonmatch.run.record import load_paper_figures, load_run_record
+    from colonmatch.run.rescore import rescore_result
 
     root = patient_case.parent.parent
     needles = _needles(root)

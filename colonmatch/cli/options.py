@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterable
+from pathlib import Path
 
 import typer
 
@@ -21,7 +22,7 @@ def workers_option(what: str) -> int | None:
 
 # --- A rerun from a record: --config --------------------------------------------------
 
-def config_option(record: str, example: str) -> typer.Option:
+def config_option(record: str, example: str) -> Path | None:
     """``--config FILE``: the settings of an earlier result, from its ``record``."""
     return typer.Option(None, "--config", metavar="FILE",
                         help=f"Run with exactly the settings an earlier result records in its "

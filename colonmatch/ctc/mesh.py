@@ -65,15 +65,18 @@ class ColonMesh:
     @property
     def scene(self):
         """The ``open3d.t.geometry.RaycastingScene`` of the mesh (built on first use)."""
-        if self._scene is None:
-            with self._lock:
-                if self._scene is None:
-                    import open3d as o3d
+        return self._scene if self._scene is not None else self.build()
 
-                    scene = o3d.t.geometry.RaycastingScene()
-                    scene.add_triangles(o3d.core.Tensor(self.vertices),
-                                        o3d.core.Tensor(self.faces.astype(np.uint32)))
-                    self._scene = scene
+    def build(self):
+        """Build the scene now (else the first query does); returns it."""
+        with self._lock:
+            if self._scene is None:
+                import open3d as o3d
+
+                scene = o3d.t.geometry.RaycastingScene()
+                scene.add_triangles(o3d.core.Tensor(self.vertices),
+                                    o3d.core.Tensor(self.faces.astype(np.uint32)))
+                self._scene = scene
         return self._scene
 
     def closest_points(self, points: np.ndarray, *, chunk: int = 65536

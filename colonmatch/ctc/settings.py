@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 
 from colonmatch.errors import InputError
+from colonmatch.settings import is_whole
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,24 +59,19 @@ class CTCSettings:
         if not self.air_threshold_hu < self.surface_level_hu:
             raise InputError("--air-threshold", f"air threshold {self.air_threshold_hu} HU must lie "
                              f"below the surface level {self.surface_level_hu} HU")
-        if not _whole(self.n_patches) or self.n_patches < 1:
+        if not is_whole(self.n_patches) or self.n_patches < 1:
             raise InputError("--patches", f"need at least one patch, got {self.n_patches}")
         if not 0 < self.patch_radius_mm < float("inf"):
             raise InputError("--patch-radius", f"must be a finite radius > 0 mm, got {self.patch_radius_mm}")
         if not self.point_spacing_mm > 0 or self.point_spacing_mm >= self.patch_radius_mm:
             raise InputError("point_spacing_mm", f"must be in (0, patch radius), got {self.point_spacing_mm}")
-        if not _whole(self.seed) or not self.seed >= 0:
+        if not is_whole(self.seed) or not self.seed >= 0:
             raise InputError("seed", f"must be a whole number >= 0, got {self.seed}")
-        if (not _whole(self.target_triangles) or self.target_triangles < 1000
-                or not _whole(self.taubin_iterations) or self.taubin_iterations < 0):
+        if (not is_whole(self.target_triangles) or self.target_triangles < 1000
+                or not is_whole(self.taubin_iterations) or self.taubin_iterations < 0):
             raise InputError("settings", "target_triangles must be >= 1000 and taubin_iterations >= 0")
         if not (math.isfinite(self.min_lumen_ml) and self.min_lumen_ml >= 0):
             raise InputError("min_lumen_ml", f"must be a finite volume >= 0 ml, got {self.min_lumen_ml}")
         for name in ("fold_curvature_per_mm", "fold_match_mm"):
             if not 0 < getattr(self, name) < float("inf"):
                 raise InputError(name, f"must be finite and > 0, got {getattr(self, name)}")
-
-
-def _whole(value) -> bool:
-    """An integer (numpy's too), not a bool."""
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool)

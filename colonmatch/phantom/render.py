@@ -39,5 +39,8 @@ class PaintedWall:
 
 
 def wall_renderer(mesh: WallMesh, light: LightSettings = LightSettings()) -> ScopeRenderer:
-    """The scope renderer of the phantom's wall (its ray-casting scene is built once)."""
-    return ScopeRenderer(ColonMesh(mesh.vertices_mm, mesh.triangles, mesh.vertex_normals), light)
+    """The scope renderer of the phantom's wall, its ray-casting scene built now (on the
+    caller's thread, before the field renderers start)."""
+    wall = ColonMesh(mesh.vertices_mm, mesh.triangles, mesh.vertex_normals)
+    wall.build()
+    return ScopeRenderer(wall, light)

@@ -8,13 +8,13 @@ fixed" means scale 1 for every method and every patch.
 from __future__ import annotations
 
 import dataclasses
-import numbers
 
 from colonmatch.registration.cpd import CPDSettings
 from colonmatch.registration.cpd_search import SearchSettings
 from colonmatch.registration.icp import ICPSettings
 from colonmatch.registration.init import InitSettings
 from colonmatch.registration.matcher import MatcherSettings
+from colonmatch.settings import is_whole
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,17 +34,12 @@ class ScoreSettings:
     def __post_init__(self) -> None:
         from colonmatch.errors import InputError
 
-        if self.workers is not None and (not _whole(self.workers) or self.workers < 1):
+        if self.workers is not None and (not is_whole(self.workers) or self.workers < 1):
             raise InputError("--workers", f"must be a whole number >= 1 (threads), got {self.workers!r}")
-        if not _whole(self.seed) or self.seed < 0:
+        if not is_whole(self.seed) or self.seed < 0:
             raise InputError("--seed", f"must be a whole number >= 0, got {self.seed!r}")
         if not 0 < self.inlier_mm < float("inf"):
             raise InputError("inlier_mm", f"must be a finite distance > 0 mm, got {self.inlier_mm!r}")
-
-
-def _whole(value) -> bool:
-    """An integer (numpy's too), not a bool."""
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
 def resolve_score_settings(settings: ScoreSettings = ScoreSettings(), *,

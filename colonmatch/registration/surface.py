@@ -24,7 +24,12 @@ class Surface:
             self.mesh = mesh
         elif mesh is not None and len(mesh.triangles):
             self.mesh = ColonMesh.from_open3d(mesh)
-        elif points is not None:
+        if self.mesh is not None:
+            # Built here, on the caller's thread before any worker starts: never inside a
+            # worker's Open3D thread limit (the ICP baselines set one, process-wide).
+            self.mesh.build()
+            return
+        if points is not None:
             from scipy.spatial import cKDTree
 
             self._points = np.asarray(points, float)

@@ -63,6 +63,16 @@ class LightSettings:
     knee: float = 1.6
     gamma: float = 2.2
 
+    def __post_init__(self) -> None:
+        for name in ("intensity_mm2", "target_median", "knee", "gamma"):
+            if not 0.0 < getattr(self, name) < float("inf"):
+                raise InputError(name, f"must be > 0, got {getattr(self, name)!r}")
+        for name in ("specular", "shininess", "falloff_power", "read_noise", "shot_noise"):
+            if not 0.0 <= getattr(self, name) < float("inf"):
+                raise InputError(name, f"must be >= 0, got {getattr(self, name)!r}")
+        if not 0.0 <= self.vignetting <= 1.0:
+            raise InputError("vignetting", f"must be in [0, 1], got {self.vignetting!r}")
+
 
 @dataclasses.dataclass(frozen=True)
 class WallHits:

@@ -51,7 +51,7 @@ class ScopePanel:
     Args:
         gui: the server's ``gui`` API.
         sweep: the OC sweep (``viewer.sweep.load_sweep``).
-        endoscope: the CTC colon's ray-casting scene.
+        endoscope: the virtual endoscopy of the CTC colon.
         frames: the sweep's frames, or None when the video is not readable (renderings only).
         display_width_px: the images are upscaled to at least this width for the panel.
     """
