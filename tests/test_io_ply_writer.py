@@ -57,6 +57,7 @@ def test_write_then_read_gives_the_arrays_back(tmp_path, float_type, dtype):
     head = path.read_bytes().split(b"end_header")[0].decode()
     assert head.splitlines()[2:4] == ["comment SPACE=LPS", "comment made by a test"]
     write_ply(tmp_path / "c.ply", P)
-    assert read_ply(tmp_path / "c.ply").normals is None and len(read_ply(tmp_path / "c.ply").faces) == 0
+    cloud = read_ply(tmp_path / "c.ply")
+    assert cloud.normals is None and len(cloud.faces) == 0
     with pytest.raises(ValueError, match="float_type"):
         write_ply(tmp_path / "x.ply", P, float_type="half")

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from tests.test_exports import read_vtp
 
 pytestmark = pytest.mark.slow

@@ -2,9 +2,9 @@
 
 Every query against a colon wall goes through :class:`ColonMesh`: the matcher's surface
 (``registration/surface.py``), the CTC stage's polyp anchors, the phantom's scope renderer,
-and the viewer's picking, residuals and virtual endoscopy. The Open3D ``RaycastingScene``
-(its BVH is the expensive part: ~1 s for a 250k-triangle colon) is built once, on the first
-query, and then serves them all.
+the reconstruction's evaluation against the printed wall, and the viewer's picking, residuals
+and virtual endoscopy. The Open3D ``RaycastingScene`` (its BVH is the expensive part) is built
+once, on the first query or by :meth:`ColonMesh.build`, and then serves them all.
 
 The scene holds the vertices in float32 and the triangles' indices (Open3D's own float32
 copy of a legacy mesh is the same numbers): queries are float32, answers are widened to

@@ -18,6 +18,7 @@ import open3d as o3d
 from colonmatch.errors import InputError
 from colonmatch.io.atomic import atomic_dir, check_output
 from colonmatch.io.intrinsics import Intrinsics, read_intrinsics
+from colonmatch.io.ply import write_cloud
 from colonmatch.io.poses import FramePoses, PoseSource, poses_for_frames
 from colonmatch.io.trajectory import write_tum
 from colonmatch.recon.frames import Frames, load_frames
@@ -266,7 +267,7 @@ def _write_outputs(folder: Path, fused: FusionResult, fr: Frames, given: FramePo
                    T_world_cam: np.ndarray, depth: dict[int, np.ndarray],
                    record: ReconRecord) -> None:
     """cloud.ply, poses.txt, mask.png (when it masks anything), depth/, reconstruction.json."""
-    o3d.io.write_point_cloud(str(folder / "cloud.ply"), fused.cloud)
+    write_cloud(folder / "cloud.ply", fused.cloud)
     write_tum(folder / "poses.txt", _frame_stamps(fr) if given is None else given.times_s,
               T_world_cam)
     if fr.mask is not None and fr.mask.invalid.any():

@@ -217,7 +217,8 @@ class ScopeRenderer:
                 outside the colon sees the wall instead of a black frame); else it is black.
         """
         if shading not in SHADINGS:
-            raise InputError("shading", f"unknown shading {shading!r}; valid: {', '.join(SHADINGS)}")
+            raise InputError("shading", f"unknown shading {shading!r}; valid: "
+                             f"{', '.join(SHADINGS)}")
         T_world_cam = np.asarray(T_world_cam)
         d_cam = self.rays(K, rows)
         shape = d_cam.shape[:2]
