@@ -44,36 +44,38 @@ def rescore_result(result_dir: str | Path, methods: Sequence[str], *,
     """
     from colonmatch.errors import InputError
     from colonmatch.io.atomic import atomic_dir
-    from colonmatch.run.record import load_run_record, write_paper_figures, write_run_record
+    from colonmatch.run.folders import ResultFolder
+    from colonmatch.run.record import write_paper_figures, write_run_record
     from colonmatch.scoring import load_score_dir, paper_figures, target_polyp, write_score_dir
     from colonmatch.scoring.exports import write_exports
     from colonmatch.scoring.score import score_files
 
-    res = Path(result_dir)
-    run = load_run_record(res)
+    folder = ResultFolder.open(result_dir)
+    res, run = folder.root, folder.run_record()
+    if folder.crop is None or not (folder.crop / "cloud.ply").is_file():
+        raise InputError(res, "no crop/cloud.ply: not a finished run (run the case again)")
+    cloud, cameras = folder.crop / "cloud.ply", folder.recon and folder.recon / "poses.txt"
     settings = run.settings if settings is None else settings
     todo = [m for m in methods
             if run.rescored.get(m) != method_fingerprint(settings, m, run.metric)]
     if not todo:
         return []
-    truth = run.path("truth", res, case_dir=case_dir)
+    truth = folder.input_path("truth", case_dir=case_dir)
     if truth is not None and not truth.is_file():
         # Without it the paper's figures would lose the correct polyp: say so, change nothing.
         raise InputError(res / "run.json", f"the case's truth ({run.inputs.truth} in case "
                          f"{run.case}) is not found from here; pass the case folder, or run "
                          "the case with --record-paths")
-    before = load_score_dir(res / "score")
-    cameras = res / "recon" / "poses.txt"
-    new = score_files(res / "crop" / "cloud.ply", res / "ctc", methods=todo,
-                      cameras=cameras if cameras.is_file() else None,
+    before = load_score_dir(folder.score)
+    new = score_files(cloud, folder.ctc, methods=todo,
+                      cameras=cameras if cameras and cameras.is_file() else None,
                       settings=dataclasses.replace(
                           resolve_score_settings(settings.score, metric=run.metric),
                           progress=False))
     table = before.replaced(new)
-    with atomic_dir(res / "score", overwrite=True, inputs=(res / "crop" / "cloud.ply", res / "ctc"),
-                    command="score") as tmp:
+    with atomic_dir(folder.score, overwrite=True, inputs=(cloud, folder.ctc), command="score") as tmp:
         write_score_dir(tmp, table)
-        write_exports(tmp, table, cloud_path=res / "crop" / "cloud.ply", ctc_dir=res / "ctc")
+        write_exports(tmp, table, cloud_path=cloud, ctc_dir=folder.ctc)
     write_paper_figures(res, paper_figures(table, target_polyp(truth)))
     timings = {**run.timings_s, **{f"score:{m.name}": m.time_s for m in new.methods}}
     rescored = {**run.rescored, **{m: method_fingerprint(settings, m, run.metric) for m in todo}}
