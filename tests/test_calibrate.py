@@ -180,6 +180,12 @@ def test_cli_refuses_to_overwrite(rendered, tmp_path, monkeypatch, capfd):
     code, _, err = _cli(monkeypatch, capfd, args)
     assert code == 2 and len(err) == 1 and "--overwrite" in err[0] and str(out) in err[0]
     assert out.read_text(encoding="utf-8") == "{}\n"
+    # Not an intrinsics JSON colonmatch wrote: --overwrite does not replace it either.
+    code, _, err = _cli(monkeypatch, capfd, [*args, "--overwrite"])
+    assert code == 2 and len(err) == 1 and "colonmatch wrote" in err[0] and "--out" in err[0]
+    assert out.read_text(encoding="utf-8") == "{}\n"
+    out.unlink()
+    assert _cli(monkeypatch, capfd, args)[0] == 0
     assert _cli(monkeypatch, capfd, [*args, "--overwrite"])[0] == 0
     assert read_intrinsics(out).model == "pinhole"
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".k.json")]

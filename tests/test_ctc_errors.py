@@ -56,7 +56,7 @@ def test_no_air_lumen(tmp_path, torus_ct):
 
 
 def test_no_air_at_all(tmp_path):
-    hu = np.random.default_rng(1).normal(0.0, 300.0, (10, 20, 20)).clip(-700, None)
+    hu = np.random.default_rng(1).normal(0.0, 300.0, (20, 20, 20)).clip(-700, None)
     hu[0, 0, 0] = -750.0
     _fails(tmp_path, _volume(hu), "no air lumen")
 

@@ -109,7 +109,7 @@ def test_a_label_of_a_multi_label_mask_picks_the_colon(torus_case):
     extract_ctc(ct, out, settings=SETTINGS, progress=False, lumen_mask=path, lumen_label=2)
     assert _wall_offset_mm(built_in.out_dir, out) <= SAME_WALL_MM
     assert json.loads((out / "ctc.json").read_text(encoding="utf-8"))["lumen"]["label"] == 2
-    with pytest.raises(InputError, match=r"no voxel has label 7.*labels present: 0, 1, 2") as info:
+    with pytest.raises(InputError, match=r"no voxel has label 7.*labels present: 0 \(\d+ voxels\), 1 \(\d+ voxels\), 2 ") as info:
         extract_ctc(ct, root / "label7", settings=SETTINGS, progress=False, lumen_mask=path, lumen_label=7)
     assert info.value.source == str(path) and not (root / "label7").exists()
 

@@ -67,8 +67,10 @@ def test_a_folder_has_indices_but_no_clock(tmp_path):
         list(iter_raw_frames(tmp_path, start=1.5))
 
 
-@pytest.mark.parametrize("kw, option", [({"step": 0}, "--step"), ({"start": -1}, "--start"),
-                                        ({"start": 9, "end": 3}, "--end"),
+@pytest.mark.parametrize("kw, option", [({"step": 0}, "--step"),
+                                        ({"start": -1}, "--start-frame"),
+                                        ({"start": -1.0}, "--start"),
+                                        ({"start": 9, "end": 3}, "--end-frame"),
                                         ({"end": float("nan")}, "--end")])
 def test_a_bad_range_is_named(tmp_path, kw, option):
     with pytest.raises(InputError) as err:

@@ -39,7 +39,9 @@ def case(tmp_path_factory):
     from colonmatch.phantom import make_phantom
 
     out = tmp_path_factory.mktemp("repro") / "case"
-    make_phantom(out, seed=0, preset="paper", width=640, height=180, n_frames=16,
+    # 1280x360: at 640x180 the tracker found too little parallax (8.4 px, needs 12) on one
+    # machine and not on another: the case must track everywhere for the bytes to compare.
+    make_phantom(out, seed=0, preset="paper", width=1280, height=360, n_frames=16,
                  spacing_mm=(1.4, 1.4, 2.0), progress=False)
     return out
 

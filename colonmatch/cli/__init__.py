@@ -7,6 +7,7 @@ and exit status 2.
 
 from __future__ import annotations
 
+import errno
 import sys
 
 import typer
@@ -28,6 +29,11 @@ class _Interrupted(BaseException):
     def __init__(self, signum: int):
         super().__init__(signum)
         self.signum = signum
+
+
+# OSErrors that are the path's fault, not the machine's.
+_PATH_ERRORS = {errno.ENAMETOOLONG: "the name is longer than the file system allows",
+                errno.ELOOP: "cannot be followed: it runs through a loop of symbolic links"}
 
 
 def _interrupt(signum, frame) -> None:
@@ -54,6 +60,13 @@ def main() -> None:
         app()
     except InputError as exc:
         typer.secho(f"error: {exc}", err=True, fg=typer.colors.RED)
+        sys.exit(2)
+    except OSError as exc:
+        # A path no file system takes, wherever it is opened: one line naming it.
+        why = _PATH_ERRORS.get(exc.errno)
+        if why is None or exc.filename is None:
+            raise
+        typer.secho(f"error: {exc.filename}: {why}", err=True, fg=typer.colors.RED)
         sys.exit(2)
     except _Interrupted as exc:
         typer.secho("interrupted: nothing written", err=True, fg=typer.colors.RED)

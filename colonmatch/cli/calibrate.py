@@ -30,7 +30,16 @@ def calibrate_command(
     overwrite: bool = overwrite_option("--out"),
 ) -> None:
     """Calibrate the camera from views of a checkerboard; write the intrinsics JSON with the
-    fit's RMS reprojection error, views and board."""
+    fit's RMS reprojection error, standard deviations, views and board.
+
+    A view set that cannot determine the camera is refused (exit 2):
+    fewer than 5 distinct board poses (views whose corners lie within 0.5 %
+    of the image diagonal of another's are one pose); board planes that differ
+    by less than 20 degrees (tilt the board between views); corners on less
+    than 20 % of a 10x10 grid over the image; a fit whose 95 % interval of fx,
+    fy, cx or cy exceeds 5 % of the value. --overwrite replaces only an
+    intrinsics JSON that calibrate wrote.
+    """
     from colonmatch.errors import InputError
 
     if from_opencv is not None:
@@ -74,6 +83,10 @@ def calibrate_command(
                f"cy {k.cy:.2f} dist {_dist(k.dist)}")
     typer.echo(f"RMS reprojection error {res.rms_px:.3f} px (worst view: frame "
                f"{res.frames[worst]}, {res.per_view_rms_px[worst]:.3f} px)")
+    if res.std_px is not None:
+        typer.echo("standard deviations: " + " ".join(
+            f"{name} {sd:.3g}" for name, sd in zip(("fx", "fy", "cx", "cy"), res.std_px,
+                                                   strict=True)) + " px")
     typer.echo(f"wrote {out}")
 
 

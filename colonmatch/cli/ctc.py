@@ -30,7 +30,7 @@ def ctc(
                                      help="List the DICOM folder's series (no patient fields) and exit."),
     lumen_mask: Path | None = typer.Option(
         None, "--lumen-mask", help="Label image on the CT's grid (e.g. TotalSegmentator's colon): the "
-        "colon instead of the built-in air segmentation; non-zero voxels, or those of --lumen-label."),
+        "colon instead of the built-in air segmentation; its one non-zero label, or --lumen-label's."),
     lumen_label: int | None = typer.Option(None, "--lumen-label",
                                            help="The colon's label in a multi-label --lumen-mask."),
     overwrite: bool = overwrite_option("--out"),

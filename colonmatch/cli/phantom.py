@@ -10,6 +10,8 @@ from colonmatch.cli.app import app
 from colonmatch.cli.options import overwrite_option
 from colonmatch.errors import InputError
 
+MAX_SIDE_PX = 8192      # a larger frame would not fit the renderer's buffers in memory
+
 
 def _parse_size(size: str | None) -> dict:
     if size is None:
@@ -18,6 +20,9 @@ def _parse_size(size: str | None) -> dict:
         w, h = (int(v) for v in size.lower().split("x"))
     except ValueError:
         raise InputError("--size", f"expected WIDTHxHEIGHT, got {size!r}") from None
+    if max(w, h) > MAX_SIDE_PX:
+        raise InputError("--size", f"{w}x{h}: each side is at most {MAX_SIDE_PX} pixels (8K "
+                         "video is 7680x4320)")
     return {"width": w, "height": h}
 
 

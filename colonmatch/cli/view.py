@@ -32,30 +32,33 @@ def view(
     """
     from colonmatch.errors import InputError
     from colonmatch.viewer import serve
-    from colonmatch.viewer.access import new_token
+    from colonmatch.viewer.access import check_host, new_token
+    from colonmatch.viewer.panels import one_line as shown  # what files say, as plain text
 
     if not 0 <= port <= 65535:
         raise InputError("--port", f"must be 0-65535 (0: any free port), got {port}")
+    check_host(host)
 
     viewer = serve(result, host=host, port=port, block=False, allow_origins=allow_origin,
                    token=new_token() if token else None)
     batch = getattr(viewer, "batch", None)
     if batch is not None:
         failed = [c for c in batch.cases if c.status != "ok"]
-        typer.echo(f"batch {batch.root.name}: {len(batch.cases)} cases ({len(batch.viewable)} "
-                   f"to show, {len(failed)} failed), methods {', '.join(batch.methods) or 'none'}; "
+        typer.echo(f"batch {shown(batch.root.name)}: {len(batch.cases)} cases "
+                   f"({len(batch.viewable)} to show, {len(failed)} failed), methods "
+                   f"{shown(', '.join(batch.methods)) or 'none'}; "
                    f"ready in {viewer.open_time_s:.1f} s")
         for c in batch.cases:
             if c.result_dir is None:
-                typer.echo(f"note: {c.key} not shown: {c.reason}")
-        typer.echo(f"showing {viewer.current or 'no case'}: choose others in the Batch panel")
+                typer.echo(f"note: {shown(c.key)} not shown: {shown(c.reason)}")
+        typer.echo(f"showing {shown(viewer.current or 'no case')}: choose others in the Batch panel")
     d = viewer.data
     if d is not None:
         ready = "" if batch is not None else f"; ready in {viewer.open_time_s:.1f} s"
         typer.echo(f"{len(d.centers_mm)} patches, {len(d.vertices)} vertices, methods "
-                   f"{', '.join(d.method_names)}{ready}")
+                   f"{shown(', '.join(d.method_names))}{ready}")
         for note in d.notes:
-            typer.echo(f"note: {note}")
+            typer.echo(f"note: {shown(note)}")
     if host not in ("127.0.0.1", "localhost", "::1"):
         if not token:
             typer.echo(f"note: listening on {host}: any program that reaches port {viewer.port} "

@@ -36,6 +36,7 @@ CSV_HEADER = ("polyp_id", "x", "y", "z", "diameter_mm")
 DIAMETER_MM = (0.5, 100.0)
 # A Slicer point without a size in its description (module docstring).
 DEFAULT_DIAMETER_MM = 10.0
+MAX_POLYP_ID = 2**31 - 1
 MARKUPS_SUFFIX = ".mrk.json"
 _LABEL_ID = re.compile(r"^\s*(?:polyp|p|f)?\s*[-_#:]?\s*(\d+)\s*$", re.IGNORECASE)
 _DIAMETER = re.compile(r"(\d+(?:[.,]\d+)?)\s*(mm|cm)\b", re.IGNORECASE)
@@ -168,6 +169,8 @@ def _polyp(pid, center, diameter, path: Path, what: str) -> PolypAnnotation:
     pid = _int(pid, path, f"{what}: polyp id")
     if pid < 0:
         raise InputError(path, f"{what}: polyp id must be >= 0, got {pid}")
+    if pid > MAX_POLYP_ID:             # ids are stored as int64, the viewer's as int32
+        raise InputError(path, f"{what}: polyp id {pid} is too large (at most {MAX_POLYP_ID})")
     d = _number(diameter, path, f"{what}: diameter_mm")
     lo, hi = DIAMETER_MM
     if not lo <= d <= hi:

@@ -30,7 +30,7 @@ from colonmatch.ctc.store import PatchSet, settings_json, write_patches
 from colonmatch.ctc.surface import decimate, extract_surface
 from colonmatch.errors import InputError
 from colonmatch.io.atomic import atomic_dir
-from colonmatch.io.ct import CTVolume, check_ct, read_ct, read_mask
+from colonmatch.io.ct import CTVolume, check_ct, mask_from_labels, read_ct, read_mask
 from colonmatch.io.ply import write_mesh
 
 # Triangle area (mm^2) of the coarse mesh that carries geodesic distances: edges of about
@@ -71,8 +71,8 @@ def extract_ctc(ct: str | Path | CTVolume, out_dir: str | Path, *, settings: CTC
         seed_point_mm: (3,) a point in the colon's air, when it is not the largest gas volume.
         series: which series of a DICOM folder holding several (``colonmatch.io.dicom.choose_series``).
         lumen_mask: the colon instead of the built-in air segmentation: a label image on the
-            CT's grid (any CT file type) or a (Z, Y, X) bool array; non-zero is colon, or
-            ``== lumen_label``. The wall is still the half-way HU level around its air
+            CT's grid (any CT file type) or a (Z, Y, X) bool or label array; its one non-zero
+            label is colon, or ``== lumen_label`` (``colonmatch.io.ct.mask_from_labels``). The wall is still the half-way HU level around its air
             (``colonmatch.ctc.segment.lumen_from_mask``).
         progress: a progress bar over the steps on stderr when it is a terminal (how, not
             what: not recorded).
@@ -91,6 +91,9 @@ def extract_ctc(ct: str | Path | CTVolume, out_dir: str | Path, *, settings: CTC
                                     or not isinstance(lumen_label, numbers.Integral)):
         raise InputError("--lumen-label", f"must be a whole number and needs --lumen-mask (the label "
                          f"image it picks from), got {lumen_label!r}")
+    if lumen_label is not None and lumen_label < 1:
+        raise InputError("--lumen-label", f"must be a label of the colon, 1 or more, got {lumen_label} "
+                         "(0 is the background)")
     if series is not None and not isinstance(ct, (str, Path)):
         raise InputError("--series", "picks a DICOM folder's series; the CT was given as a volume")
     source = str(ct) if isinstance(ct, (str, Path)) else "CT volume"
@@ -125,8 +128,7 @@ def extract_ctc(ct: str | Path | CTVolume, out_dir: str | Path, *, settings: CTC
             lumen_mask = read_mask(lumen_mask, volume, label=lumen_label)
         elif lumen_mask is not None:
             mask_source = "lumen mask"
-            if lumen_label is not None:
-                lumen_mask = np.asarray(lumen_mask) == lumen_label
+            lumen_mask = mask_from_labels(lumen_mask, label=lumen_label, source=mask_source)
         lap("read")
         # Step 1: the lumen, apart from outside air and other gas (or the user's mask's air).
         if lumen_mask is None:

@@ -29,6 +29,13 @@ from colonmatch.io.ct import CTVolume
 # Voxels kept around the colon's box: the half-way iso-surface lies about one voxel outside
 # the -800 HU mask at CT blur; three leave room for marching cubes' neighbourhood.
 MARGIN_VOXELS = 3
+# The smallest CT a colon can be meshed from, along every image axis. A distended colon is
+# 2.5-6 cm across (the sigmoid is the narrowest) and a CT colonography covers 30-50 cm in
+# 300-600 slices; a slab under 20 mm, or under 8 voxels (the marching-cubes margin on both
+# sides and a lumen between), cuts the colon's wall off above and below and gives patches on
+# a sliver of wall (2 slices: 370 patches on 8 cm^2).
+MIN_EXTENT_MM = 20.0
+MIN_VOXELS_PER_AXIS = 8
 # A user's mask's air grows through air by this many voxels: enough for a mask drawn up to two
 # voxels inside the wall, too few to leak far into gas the mask leaves out (the next loop).
 MASK_GROW_VOXELS = 2
@@ -70,7 +77,23 @@ def check_hu(ct: CTVolume, source: str) -> tuple[float, float]:
     if lo > -500.0 or lo < -40000.0 or hi > 40000.0:
         raise InputError(source, f"values {lo:g} to {hi:g} are not a plausible Hounsfield range "
                          "(a CT has air near -1000 HU): not a CT, or not rescaled to HU")
+    check_extent(ct, source)
     return lo, hi
+
+
+def check_extent(ct: CTVolume, source: str) -> None:
+    """Raise unless ``ct`` spans at least :data:`MIN_EXTENT_MM` and :data:`MIN_VOXELS_PER_AXIS`
+    along each image axis: room for a colon segment and its wall."""
+    shape_xyz = np.array(ct.shape_xyz)
+    extent_mm = shape_xyz * np.asarray(ct.spacing_xyz, float)
+    small = (extent_mm < MIN_EXTENT_MM) | (shape_xyz < MIN_VOXELS_PER_AXIS)
+    if small.any():
+        axis = "xyz"[int(np.argmax(small))]
+        raise InputError(source, f"too small to hold a colon: {'x'.join(map(str, shape_xyz))} voxels, "
+                         f"{' x '.join(f'{v:.1f}' for v in extent_mm)} mm; along {axis} it spans "
+                         f"{shape_xyz['xyz'.index(axis)]} voxels, {extent_mm['xyz'.index(axis)]:.1f} mm "
+                         f"(a CT colonography spans at least {MIN_EXTENT_MM:g} mm and "
+                         f"{MIN_VOXELS_PER_AXIS} voxels along every axis, usually 300 mm or more)")
 
 
 def segment_lumen(ct: CTVolume, *, settings: CTCSettings = CTCSettings(),

@@ -78,6 +78,9 @@ def read_colmap_model(path: str | Path) -> ColmapModel:
     """
     path = Path(path)
     folder = path.parent if path.name in ("images.txt", "images.bin") else path
+    if folder.is_file():
+        raise InputError(path, "is a file, not a COLMAP model folder (a TUM trajectory? give "
+                         "--poses-format tum)")
     if not folder.is_dir():
         raise InputError(path, "COLMAP model not found (a folder with images.txt and "
                          "cameras.txt, or images.bin and cameras.bin)")
@@ -229,6 +232,33 @@ def camera_intrinsics(cam: ColmapCamera, *, source: str | Path) -> Intrinsics:
                                  "dist": list(dist)}, source=f"{source}: camera {cam.camera_id}")
 
 
+# COLMAP refines the focal length it is given; a few per cent from a calibration is that
+# refinement, a different size or a focal length this far off is another camera or image size.
+FOCAL_TOL = 0.2
+
+
+def check_model_camera(model_k: Intrinsics, k: Intrinsics, *, source: str | Path,
+                       intrinsics: str | Path) -> None:
+    """The model's camera must be that of the intrinsics given for the frames: the same image
+    size, focal lengths within :data:`FOCAL_TOL`. Poses of one camera swept with another's
+    intrinsics give a wrong cloud without a word.
+
+    Args:
+        source: the model, for the message.
+        intrinsics: the intrinsics' name (their file, or "--intrinsics"), for the message.
+    """
+    def shown(c: Intrinsics) -> str:
+        return f"{c.width}x{c.height}, fx {c.fx:.4g}, fy {c.fy:.4g}"
+
+    same_size = (model_k.width, model_k.height) == (k.width, k.height)
+    off = max(abs(model_k.fx / k.fx - 1), abs(model_k.fy / k.fy - 1))
+    if not same_size or off > FOCAL_TOL:
+        what = "image size" if not same_size else f"focal length ({100 * off:.0f} % apart)"
+        raise InputError(source, f"its camera ({shown(model_k)}) is not the camera of "
+                         f"{intrinsics} ({shown(k)}): the {what} differs. Give the intrinsics "
+                         "of the frames COLMAP was given, or a model made from these frames")
+
+
 def frames_of_images(names: Sequence[str], n_frames: int, *, source: str | Path,
                      frame_names: Sequence[str] | None = None,
                      frame_indices: Sequence[int] | None = None,
@@ -268,9 +298,12 @@ def frames_of_images(names: Sequence[str], n_frames: int, *, source: str | Path,
         np.asarray(frame_indices, dtype=np.int64)
     whole = bool(np.array_equal(sel, np.arange(n_frames)))
     digits = [re.findall(r"[0-9]+", Path(n).stem) for n in names]
+    numbered = ""               # why numbers in the names were not taken as frame numbers
     if all(digits):
         nums = np.array([int(d[-1]) for d in digits], dtype=np.int64)
         if len(set(nums.tolist())) == len(nums):
+            numbered = (f"the images' numbers {nums.min()}-{nums.max()} do not fit the "
+                        f"{n_frames} frames (0-{n_frames - 1})")
             start = frame_number_start
             if start is None:
                 if nums.min() == 0:
@@ -297,12 +330,15 @@ def frames_of_images(names: Sequence[str], n_frames: int, *, source: str | Path,
                 if frame_number_start is not None:
                     raise InputError(source, f"images numbered {nums.min()}-{nums.max()}, "
                                      f"counted from {start}, do not fit {n_frames} frames")
+        else:
+            numbered = "the frame numbers in the image names repeat"
     if not whole:
         raise InputError(source, "the frames are part of a sequence and the image names hold "
                          "no distinct frame numbers: cannot tell which images they are")
     if len(names) != n_frames:
-        raise InputError(source, f"{len(names)} images for {n_frames} frames and no frame "
-                         "numbers in their names: cannot tell which frames they are")
+        why = numbered or "no frame numbers in their names"
+        raise InputError(source, f"{len(names)} images for {n_frames} frames and {why}: "
+                         "cannot tell which frames they are")
     return np.arange(n_frames, dtype=np.int64)
 
 

@@ -77,6 +77,8 @@ def read_ct(path: str | Path, series: str | None = None) -> CTVolume:
         raise InputError(path, "CT not found")
     if series is not None and not path.is_dir():
         raise InputError("--series", f"{path} is a single image, not a DICOM folder")
+    if not path.is_dir():
+        check_regular(path, "CT")
     try:
         if path.is_dir():
             image = read_series(path, series)
@@ -87,8 +89,7 @@ def read_ct(path: str | Path, series: str | None = None) -> CTVolume:
         else:
             raise InputError(path, f"not a CT file; give a DICOM folder or one of {', '.join(CT_SUFFIXES)}")
     except RuntimeError as exc:
-        first = str(exc).strip().splitlines()[-1] if str(exc).strip() else "unreadable"
-        raise InputError(path, f"cannot read CT ({first})") from None
+        raise InputError(path, f"cannot read CT ({_reason(exc, path)})") from None
     if image.GetDimension() != 3 or image.GetNumberOfComponentsPerPixel() != 1:
         raise InputError(path, f"expected a 3D scalar image, got {image.GetDimension()}D "
                          f"with {image.GetNumberOfComponentsPerPixel()} component(s)")
@@ -99,6 +100,26 @@ def read_ct(path: str | Path, series: str | None = None) -> CTVolume:
         origin_xyz=np.array(image.GetOrigin(), float),
         direction=np.array(image.GetDirection(), float).reshape(3, 3),
     ), source=path)
+
+
+def check_regular(path: Path, what: str) -> None:
+    """InputError unless ``path`` is a regular file (a FIFO or a device would block the reader
+    or feed it without end) holding something."""
+    if not path.is_file():
+        raise InputError(path, f"not a regular file (a pipe, socket or device?): a {what} is an "
+                         "image file or a DICOM folder")
+    if path.stat().st_size == 0:
+        raise InputError(path, f"the file is empty (0 bytes): not a {what}")
+
+
+def _reason(exc: RuntimeError, path: Path) -> str:
+    """SimpleITK's complaint in a few words, without the path it repeats."""
+    text = str(exc).strip()
+    last = text.splitlines()[-1] if text else "unreadable"
+    if "Unable to determine ImageIO reader" in last:
+        suffix = next((x for x in CT_SUFFIXES if path.name.lower().endswith(x)), path.suffix)
+        return f"no image reader recognises it: damaged, or not the format its name {suffix} says"
+    return last.replace(str(path), path.name)
 
 
 def check_ct(ct: CTVolume, *, source: str | Path = "CT volume") -> CTVolume:
@@ -131,14 +152,16 @@ def read_mask(path: str | Path, like: CTVolume, *, label: int | None = None) -> 
 
     Raises:
         InputError: naming the file and what is wrong (not found, not an image, another grid,
-            no voxel set, no voxel of ``label``).
+            not a label image, several labels and no ``label``: :func:`mask_from_labels`).
     """
     import SimpleITK as sitk
 
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "lumen mask not found" if not path.exists()
-                         else "a lumen mask is one image file, not a folder")
+    if not path.exists():
+        raise InputError(path, "lumen mask not found")
+    if path.is_dir():
+        raise InputError(path, "a lumen mask is one image file, not a folder")
+    check_regular(path, "lumen mask")
     if not is_ct_file(path):
         raise InputError(path, f"a lumen mask must be one of {', '.join(CT_SUFFIXES)}")
     try:
@@ -147,16 +170,80 @@ def read_mask(path: str | Path, like: CTVolume, *, label: int | None = None) -> 
         check_complete(path, "labels")
         labels = sitk.GetArrayFromImage(sitk.ReadImage(str(path)))
     except RuntimeError as exc:
-        first = str(exc).strip().splitlines()[-1] if str(exc).strip() else "unreadable"
-        raise InputError(path, f"cannot read the lumen mask ({first})") from None
-    mask = labels != 0 if label is None else labels == label
-    if not mask.any():
-        if label is None:
-            raise InputError(path, "the lumen mask is empty (no non-zero voxel)")
-        present = np.unique(labels)
-        shown = ", ".join(f"{v:g}" for v in present[:20]) + (", ..." if len(present) > 20 else "")
-        raise InputError(path, f"no voxel has label {label} (--lumen-label); labels present: {shown}")
-    return mask
+        raise InputError(path, f"cannot read the lumen mask ({_reason(exc, path)})") from None
+    return mask_from_labels(labels, label=label, source=path)
+
+
+# A label image holds a few labels (TotalSegmentator: 117, FreeSurfer's aseg: about 40, of
+# codes up to a few thousand); a CT or a probability map saved as a mask holds thousands of
+# distinct values. Above either bound it is an intensity image, not labels.
+MAX_LABELS = 1000
+MAX_LABEL_VALUE = 65535
+
+
+def mask_from_labels(labels: np.ndarray, *, label: int | None = None,
+                     source: str | Path = "lumen mask") -> np.ndarray:
+    """(Z, Y, X) bool: the voxels of a label image that are non-zero, or ``== label``.
+
+    Only a label image is taken: whole, non-negative values (at most :data:`MAX_LABEL_VALUE`,
+    at most :data:`MAX_LABELS` of them), and one non-zero label unless ``label`` names one.
+    Anything else (a probability map, the CT itself, a multi-label segmentation) would count
+    every non-zero voxel as lumen without a word.
+
+    Raises:
+        InputError: naming ``source``, the problem and (for several labels) the labels found.
+    """
+    labels = np.asarray(labels)
+    if labels.dtype == bool:
+        counts = np.array([labels.size - int(np.count_nonzero(labels)), int(np.count_nonzero(labels))])
+    else:
+        counts = _label_counts(labels, source)
+    found = [int(v) for v in np.flatnonzero(counts) if v != 0]
+    if label is None:
+        if not found:
+            raise InputError(source, "the lumen mask is empty (no non-zero voxel)")
+        if len(found) > 1:
+            raise InputError(source, f"holds {len(found)} labels: {_listing(counts, found)}; name the colon's with "
+                             "--lumen-label (a lumen mask is one label, or several and --lumen-label)")
+        return labels != 0
+    if not 0 <= label < len(counts) or counts[label] == 0:
+        raise InputError(source, f"no voxel has label {label} (--lumen-label); labels present: "
+                         f"{_listing(counts, [int(v) for v in np.flatnonzero(counts)])}")
+    return labels == label
+
+
+def _listing(counts: np.ndarray, values: list[int]) -> str:
+    """"1 (193465 voxels), 2 (54047 voxels)", the first 20 of ``values``."""
+    return ", ".join(f"{v} ({counts[v]} voxels)" for v in values[:20]) + (", ..." if len(values) > 20 else "")
+
+
+def _label_counts(labels: np.ndarray, source) -> np.ndarray:
+    """Voxels per value of a label image (index = value), after its values are checked."""
+    from scipy import ndimage
+
+    what = "a lumen mask is a label image (whole numbers 0, 1, ...)"
+    if labels.dtype.kind == "f":
+        if not np.isfinite(labels.sum(dtype=np.float64)):
+            raise InputError(source, f"holds NaN or infinite values: {what}")
+        if not np.array_equal(labels, np.rint(labels)):
+            raise InputError(source, f"holds fractional values ({labels.dtype} data, "
+                             f"{float(labels.min()):g} to {float(labels.max()):g}): a probability "
+                             f"map? Threshold it; {what}")
+    elif labels.dtype.kind not in "iu":
+        raise InputError(source, f"holds {labels.dtype} data: {what}")
+    lo, hi = float(labels.min()), float(labels.max())
+    if lo < 0:
+        raise InputError(source, f"values {lo:g} to {hi:g} look like Hounsfield units (a CT?), not "
+                         f"labels: {what}, none negative")
+    if hi > MAX_LABEL_VALUE:
+        raise InputError(source, f"values up to {hi:g}, far beyond a label's: an intensity image, not "
+                         f"labels; {what}, at most {MAX_LABEL_VALUE}")
+    counts = ndimage.histogram(labels, 0, int(hi) + 1, int(hi) + 1).astype(np.int64)
+    if np.count_nonzero(counts) > MAX_LABELS:
+        raise InputError(source, f"holds {np.count_nonzero(counts)} distinct values from {lo:g} to "
+                         f"{hi:g}: an intensity image (a CT?), not labels; {what}, at most "
+                         f"{MAX_LABELS} of them")
+    return counts
 
 
 def _check_grid(path: Path, info, like: CTVolume) -> None:

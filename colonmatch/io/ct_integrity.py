@@ -10,6 +10,7 @@ SimpleITK (the NIfTI-1/-2 and MetaIO layouts), and raise an InputError naming th
 from __future__ import annotations
 
 import gzip
+import os
 import struct
 import zlib
 from pathlib import Path
@@ -26,6 +27,10 @@ SPACING_MM = (0.01, 20.0)
 # 2^30 voxels is 4 GiB as float32 HU, four times a 512 x 512 x 1000 CTC; more is a broken header
 # or a scan this stage cannot hold in memory anyway.
 MAX_VOXELS = 2**30
+# How far the direction cosines may stray from a rotation (D^T D = I, absolute): DICOM writes
+# them to 6 decimals and NIfTI keeps float32 quaternions (1e-7); a scaled or sheared matrix
+# (a header edited by hand, an affine with the spacing folded in) is off by 0.1 or more.
+ORTHONORMAL_TOLERANCE = 1e-3
 
 
 def checked_header(path: Path, what: str):
@@ -43,10 +48,22 @@ def read_header(file: str):
     """A SimpleITK reader holding ``file``'s header only (size, spacing, ...), no voxels."""
     import SimpleITK as sitk
 
+    check_name(file)
     reader = sitk.ImageFileReader()
     reader.SetFileName(file)
     reader.ReadImageInformation()
     return reader
+
+
+def check_name(path: str | Path) -> None:
+    """InputError naming ``path`` unless its name is UTF-8: SimpleITK takes file names as
+    UTF-8 and, given one that is not, aborts the whole process instead of raising."""
+    text = os.fspath(path)
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        raise InputError(ascii(text), "its name is not valid UTF-8, which the CT reader "
+                         "(SimpleITK) cannot open; rename it") from None
 
 
 def check_size(source, size) -> None:
@@ -75,6 +92,11 @@ def check_geometry(source, spacing, origin, direction) -> None:
     if not np.all(np.isfinite(D)) or abs(np.linalg.det(D)) < 1e-6:
         raise InputError(source, "direction matrix is not finite or singular: the image axes "
                          "do not span space")
+    off = float(np.max(np.abs(D.T @ D - np.eye(3))))
+    if off > ORTHONORMAL_TOLERANCE:
+        raise InputError(source, f"direction matrix {np.round(D, 4).ravel().tolist()} is not a rotation "
+                         f"(its columns are not unit length and perpendicular: off by {off:.3g}): "
+                         "a scaled or sheared header would stretch every distance on the colon")
 
 
 def check_complete(path: Path, values: str = "Hounsfield units") -> None:
@@ -205,3 +227,90 @@ def _check_metaio(path: Path) -> None:
         where = "the file" if data == "LOCAL" else data
         raise InputError(path, f"truncated: the header describes {need} bytes of voxels, "
                          f"{where} holds {have}")
+
+
+# DICOM value representations with a 4-byte length in explicit VR (PS3.5 7.1.2).
+_LONG_VRS = {b"OB", b"OD", b"OF", b"OL", b"OV", b"OW", b"SQ", b"SV", b"UC", b"UN", b"UR", b"UT", b"UV"}
+_UNDEFINED = 0xFFFFFFFF
+
+
+def dicom_truncation(path: Path) -> str | None:
+    """Where a DICOM Part 10 file ends before its last element does, or None when every
+    element is whole (or the file is not one this walk can follow: no preamble, deflated).
+
+    GDCM leaves a file it cannot parse out of every series without a word; this tells a file
+    cut short from a whole one that holds no image (a dose report, a structured report).
+    Walks the elements by their lengths, sequences and items of undefined length included.
+    """
+    data = path.read_bytes()
+    if data[128:132] != b"DICM":
+        return None
+    try:
+        pos, syntax = _dicom_meta(data)
+        if syntax == "1.2.840.10008.1.2.1.99":
+            return None                         # deflated: the data set is one zlib stream
+        explicit = syntax != "1.2.840.10008.1.2"
+        order = ">" if syntax == "1.2.840.10008.1.2.2" else "<"
+        _walk(data, pos, explicit, order, until_delimiter=False)
+    except _Truncated as cut:
+        return str(cut)
+    return None
+
+
+class _Truncated(Exception):
+    pass
+
+
+def _dicom_meta(data: bytes) -> tuple[int, str]:
+    """End of the file meta group (explicit VR little endian) and its transfer syntax UID."""
+    pos, syntax = 132, "1.2.840.10008.1.2.1"
+    while pos + 8 <= len(data) and struct.unpack_from("<H", data, pos)[0] == 0x0002:
+        element, vr = struct.unpack_from("<H", data, pos + 2)[0], data[pos + 4:pos + 6]
+        if vr in _LONG_VRS:
+            length, start = struct.unpack_from("<I", data, pos + 8)[0], pos + 12
+        else:
+            length, start = struct.unpack_from("<H", data, pos + 6)[0], pos + 8
+        if start + length > len(data):
+            raise _Truncated(f"it ends inside its file meta element (0002,{element:04X})")
+        if element == 0x0010:
+            syntax = data[start:start + length].rstrip(b"\0 ").decode("ascii", "replace")
+        pos = start + length
+    return pos, syntax
+
+
+def _walk(data: bytes, pos: int, explicit: bool, order: str, *, until_delimiter: bool) -> int:
+    """Position after the elements from ``pos`` (after the delimiter, with ``until_delimiter``)."""
+    n = len(data)
+    while pos < n:
+        if pos + 8 > n:
+            raise _Truncated(f"it ends inside an element's header, {pos + 8 - n} bytes short")
+        group, element = struct.unpack_from(order + "HH", data, pos)
+        if group == 0xFFFE:                     # item and delimiters: tag and 4-byte length
+            length = struct.unpack_from(order + "I", data, pos + 4)[0]
+            pos += 8
+            if element in (0xE00D, 0xE0DD):
+                return pos
+            if length == _UNDEFINED:
+                pos = _walk(data, pos, explicit, order, until_delimiter=True)
+                continue
+        elif explicit and data[pos + 4:pos + 6] in _LONG_VRS:
+            if pos + 12 > n:
+                raise _Truncated(f"it ends inside the header of element ({group:04X},{element:04X})")
+            length = struct.unpack_from(order + "I", data, pos + 8)[0]
+            pos += 12
+        elif explicit:
+            length = struct.unpack_from(order + "H", data, pos + 6)[0]
+            pos += 8
+        else:
+            length = struct.unpack_from(order + "I", data, pos + 4)[0]
+            pos += 8
+        if length == _UNDEFINED:                # a sequence, or encapsulated pixel data
+            pos = _walk(data, pos, explicit, order, until_delimiter=True)
+            continue
+        if pos + length > n:
+            raise _Truncated(f"it ends inside element ({group:04X},{element:04X}), "
+                             f"{pos + length - n} of its {length} bytes missing")
+        pos += length
+    if until_delimiter:
+        raise _Truncated("it ends inside a sequence (no end delimiter)")
+    return pos

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from colonmatch.errors import InputError
-from colonmatch.io.ct_integrity import check_size, read_header
+from colonmatch.io.ct_integrity import check_name, check_size, dicom_truncation, read_header
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,8 +44,15 @@ class SeriesInfo:
     def describe(self, position: int) -> str:
         """One line: ``#position``, UID, number, modality, description, slices, size."""
         number = "-" if self.number is None else str(self.number)
-        return (f"#{position} {self.uid or '(no UID)'} number {number} {self.modality or '?'} "
-                f"\"{self.description}\" {self.n_slices} slices {self.size_xy[0]}x{self.size_xy[1]}")
+        return (f"#{position} {_printable(self.uid) or '(no UID)'} number {number} "
+                f"{_printable(self.modality) or '?'} \"{_printable(self.description)}\" "
+                f"{self.n_slices} slices {self.size_xy[0]}x{self.size_xy[1]}")
+
+
+def _printable(text: str) -> str:
+    """``text`` with control characters escaped: a header's line break would split the one
+    line of a listing or an error."""
+    return "".join(c if c.isprintable() else ascii(c)[1:-1] for c in text)
 
 
 SERIES_HELP = ("pass --series with its SeriesInstanceUID, a unique prefix of it, its SeriesNumber "
@@ -63,6 +70,7 @@ def list_series(folder: str | Path) -> list[SeriesInfo]:
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(folder, "not a DICOM folder" if folder.exists() else "CT not found")
+    check_name(folder)
     reader = sitk.ImageSeriesReader()
     # GDCM warns on stderr ("No Series were found") before the error below says so.
     warn = sitk.ProcessObject.GetGlobalWarningDisplay()
@@ -74,6 +82,8 @@ def list_series(folder: str | Path) -> list[SeriesInfo]:
             files = tuple(reader.GetGDCMSeriesFileNames(str(folder), uid))
             if not files:
                 continue
+            for f in files:
+                check_name(f)
             head = read_header(files[0])
             found.append(SeriesInfo(
                 uid=uid, number=_series_number(_tag(head, "0020|0011")),
@@ -85,8 +95,20 @@ def list_series(folder: str | Path) -> list[SeriesInfo]:
     finally:
         sitk.ProcessObject.SetGlobalWarningDisplay(warn)
     if not found:
-        raise InputError(folder, "folder holds no DICOM series")
+        raise InputError(folder, "folder holds no DICOM series" + _no_series_hint(folder))
     return found
+
+
+def _no_series_hint(folder: Path) -> str:
+    """Where the slices may be instead: a DICOMDIR's media keep them in subfolders, which
+    GDCM does not search."""
+    subfolders = sorted(p.name for p in folder.iterdir() if p.is_dir())
+    if subfolders:
+        shown = ", ".join(subfolders[:5]) + (", ..." if len(subfolders) > 5 else "")
+        return f" (its subfolders {shown} are not searched: give the folder that holds the slice files)"
+    if any(p.name.upper() == "DICOMDIR" for p in folder.iterdir()):
+        return " (only a DICOMDIR index: the slice files it lists are elsewhere)"
+    return ""
 
 
 def _tag(reader, key: str) -> str:
@@ -100,14 +122,15 @@ def _series_number(text: str) -> int | None:
         return None
 
 
-def choose_series(folder: str | Path, series: str | None = None) -> SeriesInfo:
+def choose_series(folder: str | Path, series: str | None = None, *,
+                  found: list[SeriesInfo] | None = None) -> SeriesInfo:
     """The series of ``folder`` that ``series`` names (see :data:`SERIES_HELP`).
 
     With one series and no ``series``, that one. With several and no ``series``, or one that
     names none or several, an InputError listing them all: the supine and prone scans of a
     CTC have about the same slice count, so taking the largest would pick one at random.
     """
-    found = list_series(folder)
+    found = list_series(folder) if found is None else found
     listing = "; ".join(s.describe(k) for k, s in enumerate(found, start=1))
     if series is None:
         if len(found) == 1:
@@ -115,10 +138,11 @@ def choose_series(folder: str | Path, series: str | None = None) -> SeriesInfo:
         raise InputError(folder, f"holds {len(found)} DICOM series: {listing}. Choose one: "
                          f"{SERIES_HELP} (colonmatch ctc CT --list-series lists them)")
     key = series.strip()
-    if key.startswith("#") and key[1:].isdigit():
+    # ASCII digits only: "²".isdigit() is true, and int("²") raises.
+    if key.startswith("#") and _is_number(key[1:]):
         k = int(key[1:])
         matches = [found[k - 1]] if 1 <= k <= len(found) else []
-    elif key.isdigit():
+    elif _is_number(key):
         matches = [s for s in found if s.number == int(key)]
     else:
         matches = [s for s in found if s.uid == key] or [s for s in found if key and s.uid.startswith(key)]
@@ -126,6 +150,10 @@ def choose_series(folder: str | Path, series: str | None = None) -> SeriesInfo:
         return matches[0]
     problem = "names no series" if not matches else f"names {len(matches)} series"
     raise InputError("--series", f"{series!r} {problem} of {folder}: {listing}; {SERIES_HELP}")
+
+
+def _is_number(text: str) -> bool:
+    return text.isascii() and text.isdigit()
 
 
 def read_series(folder: Path, series: str | None = None):
@@ -139,7 +167,9 @@ def read_series(folder: Path, series: str | None = None):
     """
     import SimpleITK as sitk
 
-    files = choose_series(folder, series).files
+    found = list_series(folder)
+    _check_unread(folder, found)
+    files = choose_series(folder, series, found=found).files
     first = read_header(files[0])
     check_size(folder, (*first.GetSize()[:2], len(files)))
     reader = sitk.ImageSeriesReader()
@@ -151,10 +181,61 @@ def read_series(folder: Path, series: str | None = None):
     sitk.ProcessObject.SetGlobalWarningDisplay(False)
     try:
         image = reader.Execute()
+    except RuntimeError:
+        _check_slice_sizes(folder, files)
+        raise
     finally:
         sitk.ProcessObject.SetGlobalWarningDisplay(warn)
     _check_slices(folder, image, reader)
     return image
+
+
+def _check_unread(folder: Path, found: list[SeriesInfo]) -> None:
+    """InputError naming a DICOM file of ``folder`` that no series holds because it is cut
+    short: GDCM leaves a slice cut by a byte, or to 1000 bytes, out of its series without a
+    word, and the CT would be read without it. A whole file of no series (a dose report, a
+    DICOMDIR, notes) is no error."""
+    listed = {Path(f).name for s in found for f in s.files}
+    for path in sorted(folder.iterdir()):
+        if path.name in listed or path.name.upper() == "DICOMDIR" or not path.is_file():
+            continue
+        with path.open("rb") as fh:
+            magic = fh.read(132)[128:]
+        if magic == b"DICM":
+            cut = dicom_truncation(path)
+        elif path.suffix.lower() in (".dcm", ".dicom") and not _readable(path):
+            cut = "no DICOM reader can parse it"
+        else:
+            continue                    # not a DICOM file (notes, a viewer's index)
+        if cut:
+            raise InputError(path, f"a DICOM file of {folder.name} is truncated or damaged "
+                             f"({path.stat().st_size} bytes: {cut}); its series would be read "
+                             "without it: restore the file or remove it")
+
+
+def _readable(path: Path) -> bool:
+    try:
+        read_header(str(path))
+    except RuntimeError:
+        return False
+    return True
+
+
+def _check_slice_sizes(folder: Path, files: tuple[str, ...]) -> None:
+    """InputError listing which slices have which size, when they differ (a series ITK then
+    refuses only with "Size: [320, 200, 1]")."""
+    sizes: dict[tuple[int, int], list[str]] = {}
+    for f in files:
+        try:
+            size = tuple(int(v) for v in read_header(f).GetSize()[:2])
+        except RuntimeError:
+            continue
+        sizes.setdefault(size, []).append(Path(f).name)
+    if len(sizes) > 1:
+        parts = [f"{len(names)} of {c}x{r} ({', '.join(names[:3])}{', ...' if len(names) > 3 else ''})"
+                 for (c, r), names in sorted(sizes.items(), key=lambda kv: -len(kv[1]))]
+        raise InputError(folder, f"its slices differ in size (columns x rows): {'; '.join(parts)}; "
+                         "a series is one size")
 
 
 def _check_slices(folder: Path, image, reader) -> None:
@@ -162,6 +243,7 @@ def _check_slices(folder: Path, image, reader) -> None:
     uneven spacing, a tilted gantry): ITK spreads the slices evenly between the first and
     the last, so every slice past a gap would sit at the wrong height without a word."""
     n, dz = image.GetDepth(), image.GetSpacing()[2]
+    positions = []
     for k in range(n):
         key = "0020|0032"               # ImagePositionPatient: the one tag read per slice
         if not reader.HasMetaDataKey(k, key):
@@ -172,6 +254,18 @@ def _check_slices(folder: Path, image, reader) -> None:
             return
         if actual.shape != (3,):
             return
+        positions.append(actual)
+    # A slice copied under another name: GDCM keeps both, at one position, and sorts the
+    # series by file name instead.
+    names = [Path(f).name for f in reader.GetFileNames()]
+    P = np.array(positions)
+    order = np.lexsort(P.T)
+    same = np.flatnonzero(np.linalg.norm(np.diff(P[order], axis=0), axis=1) < 1e-3)
+    if same.size and len(names) == n:
+        a, b = sorted((names[order[same[0]]], names[order[same[0] + 1]]))
+        raise InputError(folder, f"two slices lie at the same position, {a} and {b} (a duplicate "
+                         "file?): remove one")
+    for k, actual in enumerate(positions):
         expected = np.array(image.TransformIndexToPhysicalPoint((0, 0, k)), float)
         off = float(np.linalg.norm(actual - expected))
         if off > 0.1 * dz:

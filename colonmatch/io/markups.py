@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import re
 from collections.abc import Sequence
 from pathlib import Path
@@ -57,8 +58,10 @@ def read_markup_points(path: str | Path) -> list[MarkupPoint]:
         raise InputError(path, "markups file not found")
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except (ValueError, UnicodeDecodeError) as exc:        # ValueError: an int of 4300+ digits
         raise InputError(path, f"not valid JSON ({exc})") from None
+    except RecursionError:
+        raise InputError(path, "not a markups file: JSON nested too deep") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("markups"), list):
         raise InputError(path, "no 'markups' list: not a Slicer markups (.mrk.json) file")
     schema = doc.get("@schema")
@@ -99,14 +102,23 @@ def _points(markup: dict, path: Path, where: str) -> list[MarkupPoint]:
         if status != "defined":         # not placed (yet): Slicer shows no point there either
             continue
         pos = cp.get("position")
-        if (not isinstance(pos, list) or len(pos) != 3
-                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in pos)
-                or not np.all(np.isfinite(np.asarray(pos, float)))):
+        if not _finite3(pos):
             raise InputError(path, f"{what}: position must be three finite numbers, got {pos!r}")
         out.append(MarkupPoint(label=_text(cp.get("label", "")), description=_text(cp.get("description", "")),
                                id=_text(cp.get("id", "")),
                                position_lps_mm=np.asarray(pos, float) * scale * flip))
     return out
+
+
+def _finite3(pos) -> bool:
+    """``pos`` is a list of three finite numbers (an integer too large for a float is not)."""
+    if not isinstance(pos, list) or len(pos) != 3:
+        return False
+    try:
+        return all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                   for v in pos)
+    except OverflowError:
+        return False
 
 
 def _unit_mm(units, path: Path, where: str) -> float:

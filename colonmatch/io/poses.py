@@ -36,6 +36,14 @@ MM_PER_UNIT = {"mm": 1.0, "m": 1000.0}
 # A rotation whose columns are orthonormal to this is a rotation written with ~7 digits; a
 # hand-eye calibration printed with fewer digits should be re-orthonormalised by its maker.
 RIGID_TOL = 1e-6
+# A hand-eye transform joins an EM sensor to the camera in the same scope tip: the camera
+# centre lies a few mm to a few cm from the sensor, never 10 cm away.
+MAX_HAND_EYE_MM = 100.0
+# What a colonoscope's poses can be, in mm: the camera stays inside one patient (a colon's
+# whole course spans well under 1 m), and it sees the wall 5-100 mm away. A trajectory read in
+# the wrong unit (mm as m, m as mm) is off by 1000, far outside both.
+MAX_CAMERA_SPAN_MM = 2000.0
+DEPTH_PLAUSIBLE_MM = (1.0, 2000.0)      # the far end of the depth range must lie in these
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,7 +97,7 @@ class PoseSource:
             if isinstance(v, bool) or not isinstance(v, Integral) or v < 0:
                 raise InputError(name, f"must be a whole number >= 0, got {v!r}")
         if self.T_sensor_cam is not None:
-            T = check_rigid(self.T_sensor_cam, source="T_sensor_cam")
+            T = check_hand_eye(self.T_sensor_cam, source="T_sensor_cam")
             object.__setattr__(self, "T_sensor_cam", tuple(tuple(map(float, r)) for r in T))
 
     @property
@@ -196,8 +204,7 @@ def poses_for_frames(source: PoseSource | str | Path, frame_times_s: np.ndarray 
 
 def _tum_poses(src: PoseSource, times: np.ndarray | None, n_frames: int,
                indices: np.ndarray) -> FramePoses:
-    stamps, T_world_sensor = read_tum(src.path)
-    T_world_sensor[:, :3, 3] *= MM_PER_UNIT[src.units]
+    stamps, T_world_sensor = _read_tum_mm(src)
     n = len(stamps)
     as_indices = n == n_frames and bool(np.all(np.abs(stamps - indices) <= TIME_TOL_S))
     q = None if times is None else times + src.time_offset_s
@@ -218,6 +225,27 @@ def _tum_poses(src: PoseSource, times: np.ndarray | None, n_frames: int,
     return FramePoses(T_world_cam=T, times_s=np.asarray(out_times, dtype=np.float64),
                       max_interp_gap_s=gap, source=str(src.path), how=how, metric=True,
                       format="tum")
+
+
+def check_pose_file(source: PoseSource | str | Path) -> None:
+    """Read the given poses alone, before any work on the frames: a TUM file whose scale no
+    colonoscope has (:func:`check_pose_scale`), or a model that cannot be read, is an
+    InputError here rather than after the CT and the frames."""
+    src = source if isinstance(source, PoseSource) else PoseSource(source)
+    if src.resolved_format() == "colmap":
+        from colonmatch.io.colmap import read_colmap_model
+
+        read_colmap_model(src.path)
+    else:
+        _read_tum_mm(src)
+
+
+def _read_tum_mm(src: PoseSource) -> tuple[np.ndarray, np.ndarray]:
+    """The TUM file's timestamps and poses, in mm, their scale checked."""
+    stamps, T = read_tum(src.path)
+    T[:, :3, 3] *= MM_PER_UNIT[src.units]
+    check_pose_scale(T, source=src.path, units=src.units)
+    return stamps, T
 
 
 def _colmap_poses(src: PoseSource, times: np.ndarray | None, n_frames: int,
@@ -301,6 +329,59 @@ def check_rigid(T, *, source: str | Path) -> np.ndarray:
     return M
 
 
+def check_hand_eye(T, *, source: str | Path) -> np.ndarray:
+    """A hand-eye transform ``T_sensor_cam``: rigid (:func:`check_rigid`), its translation
+    (the camera centre in the sensor's frame, mm) shorter than :data:`MAX_HAND_EYE_MM`."""
+    M = check_rigid(T, source=source)
+    t = M[:3, 3]
+    big = float(np.max(np.abs(t)))
+    d = big * float(np.linalg.norm(t / big)) if big > 0 else 0.0     # 1e300 does not overflow
+    if d >= MAX_HAND_EYE_MM:
+        raise InputError(source, f"the hand-eye translation is {d:.3g} mm long: the camera and "
+                         f"the EM sensor share the scope tip, less than {MAX_HAND_EYE_MM:g} mm "
+                         "apart (the translation is in mm, whatever --poses-units)")
+    return M
+
+
+def check_pose_scale(T_world_cam: np.ndarray, *, source: str | Path, units: str = "mm") -> None:
+    """Refuse metric camera poses (mm) that no colonoscope takes: cameras spread over more
+    than :data:`MAX_CAMERA_SPAN_MM` (the file's unit is wrong: mm read as m, or not a
+    colonoscope's trajectory).
+
+    Args:
+        units: the unit the file was read in (named in the message).
+    """
+    c = np.asarray(T_world_cam, dtype=np.float64)[:, :3, 3]
+    span = float(np.linalg.norm(np.ptp(c, axis=0)))
+    if span > MAX_CAMERA_SPAN_MM:
+        raise InputError(source, f"read in {units} (--poses-units {units}), the cameras span "
+                         f"{_length(span)}: a colonoscope stays inside the patient (less than "
+                         f"{_length(MAX_CAMERA_SPAN_MM)}){_unit_hint(units)}")
+
+
+def check_depth_scale(depth_range_mm: tuple[float, float], *, source: str | Path,
+                      units: str = "mm") -> None:
+    """Refuse a depth range that metric poses imply and no colonoscope sees (the wall lies
+    5-100 mm away): its far end outside :data:`DEPTH_PLAUSIBLE_MM`."""
+    near, far = depth_range_mm
+    lo, hi = DEPTH_PLAUSIBLE_MM
+    if not lo <= far <= hi:
+        raise InputError(source, f"read in {units} (--poses-units {units}), these poses put the "
+                         f"wall {_length(near)} to {_length(far)} from the camera: a colonoscope "
+                         f"sees it 5-100 mm away{_unit_hint(units, small=far < lo)}")
+
+
+def _length(mm: float) -> str:
+    return f"{mm / 1000:.3g} m" if mm >= 1000 else f"{mm:.3g} mm"
+
+
+def _unit_hint(units: str, *, small: bool = False) -> str:
+    other = "m" if units == "mm" else "mm"
+    if (units == "m") == small:         # m read as m and still too small, or the other way
+        return "; is it a colonoscope's trajectory?"
+    return f"; is the trajectory in {other}? (--poses-units {other})"
+
+
 def read_T_sensor_cam(path: str | Path) -> np.ndarray:
     """Read a hand-eye transform ``T_sensor_cam`` (module docstring), translation in mm.
 
@@ -332,7 +413,7 @@ def read_T_sensor_cam(path: str | Path) -> np.ndarray:
             raise InputError(path, f"expected {{\"T_sensor_cam\": 4x4}} (the camera's pose in "
                              f"the sensor's frame: x_sensor = T_sensor_cam · x_cam), got "
                              f"{keys}; a T_cam_sensor is its inverse: invert it first")
-        return check_rigid(d["T_sensor_cam"], source=path)
+        return check_hand_eye(d["T_sensor_cam"], source=path)
     values = []
     for lineno, line in enumerate(text.splitlines(), 1):
         line = line.split("#", 1)[0].replace(",", " ").split()
@@ -343,4 +424,4 @@ def read_T_sensor_cam(path: str | Path) -> np.ndarray:
     if len(values) != 16:
         raise InputError(path, f"expected 16 numbers (a 4x4 matrix, row-major), got "
                          f"{len(values)}")
-    return check_rigid(np.reshape(values, (4, 4)), source=path)
+    return check_hand_eye(np.reshape(values, (4, 4)), source=path)

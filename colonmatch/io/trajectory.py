@@ -27,6 +27,12 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         InputError: naming the file and the line.
     """
     path = Path(path)
+    if path.is_dir():
+        if any((path / n).is_file() for n in ("images.txt", "images.bin")):
+            raise InputError(path, "is a COLMAP model folder, not a TUM trajectory file: give "
+                             "--poses-format colmap (or auto)")
+        raise InputError(path, "is a folder, not a TUM trajectory file ('timestamp tx ty tz qx "
+                         "qy qz qw' lines)")
     if not path.is_file():
         raise InputError(path, "trajectory file not found")
     try:

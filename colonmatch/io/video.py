@@ -70,6 +70,9 @@ def iter_raw_frames(source: str | Path, *, start: float | int | None = None,
     path = Path(source)
     if path.is_dir():
         yield from _iter_folder(path, start, end, step)
+    elif path.is_symlink() and not path.exists():
+        raise InputError(path, "is a symbolic link to nothing (missing, or a loop of links): "
+                         "give the video file or image folder itself")
     elif not path.is_file():
         raise InputError(path, "frames not found (expected a video file or an image folder)")
     else:
@@ -83,18 +86,23 @@ def iter_raw_frames(source: str | Path, *, start: float | int | None = None,
 def check_frame_range(start, end, step) -> tuple:
     from numbers import Integral, Real
 
+    def option(name: str, v) -> str:      # a frame index comes from --start-frame/--end-frame
+        return f"--{name}-frame" if isinstance(v, Integral) and not isinstance(v, bool) \
+            else f"--{name}"
+
     for name, v in (("start", start), ("end", end)):
         if v is None:
             continue
         if isinstance(v, bool) or not isinstance(v, Real) or not math.isfinite(v) or v < 0:
-            raise InputError(f"--{name}", f"must be a time in seconds (float) or a frame "
+            raise InputError(option(name, v), f"must be a time in seconds (float) or a frame "
                              f"index (int), >= 0; got {v!r}")
     if isinstance(step, bool) or not isinstance(step, Integral) or step < 1:
         raise InputError("--step", f"must be a whole number >= 1 (every STEP-th frame), "
                          f"got {step!r}")
     if (start is not None and end is not None and isinstance(start, Integral) == isinstance(
             end, Integral) and end <= start):
-        raise InputError("--end", f"must lie after --start ({start!r}), got {end!r}")
+        raise InputError(option("end", end), f"must lie after {option('start', start)} "
+                         f"({start!r}), got {end!r}")
     start = int(start) if isinstance(start, Integral) else start
     end = int(end) if isinstance(end, Integral) else end
     return start, end, int(step)
@@ -141,7 +149,7 @@ def _iter_folder(path: Path, start, end, step) -> Iterator[RawFrame]:
     first = None
     for i in range(start or 0, len(files) if end is None else min(end, len(files)), step):
         f = files[i]
-        img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+        img = read_image(f, cv2.IMREAD_UNCHANGED)
         if img is None:
             raise InputError(f, "cannot be read as an image")
         if first is None:
@@ -152,8 +160,32 @@ def _iter_folder(path: Path, start, end, step) -> Iterator[RawFrame]:
         yield RawFrame(index=i, time_s=float("nan"), image=img)
 
 
+def read_image(path: str | Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray | None:
+    """``cv2.imread`` for any file name: None when the file cannot be read or decoded.
+
+    The bytes are read by Python and decoded by OpenCV (``cv2.imdecode``, the same decoders):
+    ``cv2.imread`` ends the process (a segmentation fault) on a name that is not UTF-8.
+    """
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+        return cv2.imdecode(data, flags) if data.size else None
+    except (OSError, ValueError, cv2.error):      # cv2.error: a header past OpenCV's pixel limit
+        return None
+
+
+def opencv_name(path: Path) -> str:
+    """``path`` as the text OpenCV opens; an :class:`InputError` naming it when it is not
+    UTF-8, which OpenCV cannot take (it ends the process on one)."""
+    try:
+        str(path).encode("utf-8")
+    except UnicodeEncodeError:
+        raise InputError(ascii(str(path)), "its name is not valid UTF-8, which OpenCV's video "
+                         "reader cannot open: rename the file") from None
+    return str(path)
+
+
 def _iter_video_cv2(path: Path, start, end, step, decoded: list[int]) -> Iterator[RawFrame]:
-    cap = cv2.VideoCapture(str(path))
+    cap = cv2.VideoCapture(opencv_name(path))
     try:
         if not cap.isOpened():
             return

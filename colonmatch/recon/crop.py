@@ -29,6 +29,9 @@ from colonmatch.errors import InputError
 RadiusRule = Literal["ratio", "given"]
 RADIUS_RULES = ("ratio", "given")
 CLOUD_FILE, META_FILE = "cloud.ply", "crop.json"
+# A given radius beyond this many cloud extents is a typo or a unit slip (a larger disc holds
+# the whole cloud anyway), and its voxel size would overflow.
+MAX_RADIUS_EXTENTS = 10
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,6 +119,11 @@ def crop_view(cloud, T_world_cam: np.ndarray, *, settings: CropSettings = CropSe
         raise InputError("poses", f"expected finite (N, 4, 4) T_world_cam, got {T_world_cam.shape}")
     if radius is not None and not (math.isfinite(radius) and radius > 0):
         raise InputError("--radius", f"must be a positive length, got {radius}")
+    extent = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
+    if radius is not None and extent > 0 and radius > MAX_RADIUS_EXTENTS * extent:
+        raise InputError("--radius", f"{radius:g} is not a plausible crop radius: at most "
+                         f"{MAX_RADIUS_EXTENTS} x the cloud's extent ({extent:.3g}, the diagonal "
+                         "of its bounding box, in the cloud's units)")
     axes = T_world_cam[:, :3, 2]
     # fixation_point's normal matrix, N·I - Σ d dᵀ: singular when every axis is parallel.
     if np.linalg.eigvalsh(len(axes) * np.eye(3) - axes.T @ axes).min() < 1e-9 * len(axes):

@@ -23,7 +23,14 @@ import numpy as np
 
 from colonmatch.errors import InputError
 from colonmatch.io.intrinsics import Intrinsics
-from colonmatch.io.video import MotionCheck, RawFrame, check_frame_range, iter_raw_frames, to_gray8
+from colonmatch.io.video import (
+    MotionCheck,
+    RawFrame,
+    check_frame_range,
+    iter_raw_frames,
+    read_image,
+    to_gray8,
+)
 from colonmatch.recon.scope_mask import FrameMask, disk_kernel, static_mask
 
 SCAN_SAMPLES = 8        # frames :func:`detect_interlaced` looks at (the first of the selection)
@@ -214,7 +221,7 @@ def read_mask_image(path: str | Path, k_full: Intrinsics, settings: FrameSetting
         InputError: naming the file when it cannot be read or has neither size.
     """
     path = Path(path)
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
+    img = read_image(path, cv2.IMREAD_GRAYSCALE) if path.is_file() else None
     if img is None:
         raise InputError(path, "mask image not found or not readable (white = valid)")
     proc = FrameProcessor(k_full, settings)

@@ -17,9 +17,10 @@ import open3d as o3d
 
 from colonmatch.errors import InputError
 from colonmatch.io.atomic import atomic_dir, check_output
+from colonmatch.io.colmap import check_model_camera
 from colonmatch.io.intrinsics import Intrinsics, read_intrinsics
 from colonmatch.io.ply import write_cloud
-from colonmatch.io.poses import FramePoses, PoseSource, poses_for_frames
+from colonmatch.io.poses import FramePoses, PoseSource, check_depth_scale, poses_for_frames
 from colonmatch.io.trajectory import write_tum
 from colonmatch.recon.frames import Frames, load_frames
 from colonmatch.recon.fusion import FusionResult, fuse_depth_maps
@@ -125,12 +126,22 @@ def _reconstruct(frames, intrinsics, out_dir: Path, *, poses, mask, settings: Re
     with _step("frames", timings, bar):
         k_full = intrinsics if isinstance(intrinsics, Intrinsics) else read_intrinsics(intrinsics)
         fr: Frames = load_frames(frames, k_full, settings=settings.frames, mask=mask)
+        _check_mask(fr, mask)
     # Poses: given (EM tracker, SLAM, ground truth) or tracked from the frames.
     with _step("tracking", timings, bar, label="poses"):
         T_world_cam, points_world, given = _camera_poses(poses, fr, settings)
+        if given is not None and given.intrinsics is not None:     # a COLMAP model's camera
+            check_model_camera(given.intrinsics, k_full, source=given.source,
+                               intrinsics=intrinsics if isinstance(intrinsics, (str, Path))
+                               else "the intrinsics given")
     # The sweep's depth range: as set, or from the track points the reference cameras see.
     refs = reference_frames(len(fr), settings.ref_stride)
     depth_range = _depth_range(fr, T_world_cam, refs, points_world, settings)
+    if isinstance(poses, (str, Path, PoseSource)) and given.metric \
+            and settings.sweep.depth_range is None:
+        # A trajectory file in mm, as read: its unit is checked against what the scope sees.
+        check_depth_scale(depth_range, source=given.source, units=poses.units
+                          if isinstance(poses, PoseSource) else "mm")
     # One depth map per reference frame, from its neighbouring views.
     bar.total += len(refs)
     with _step("plane_sweep", timings, bar, label="plane sweep", update=False):
@@ -164,6 +175,22 @@ def _step(name: str, timings: dict, bar, *, label: str | None = None, update: bo
     timings[name] = time.perf_counter() - t0
     if update:
         bar.update()
+
+
+# A mask image must leave this share of the frame to reconstruct from: less is an empty or
+# inverted mask (white = valid), not a scope's border.
+MIN_MASK_VALID = 0.05
+
+
+def _check_mask(fr: Frames, mask) -> None:
+    """A given mask image must leave :data:`MIN_MASK_VALID` of the pixels valid."""
+    if mask is None or fr.mask is None or fr.mask.method != "file":
+        return
+    valid = 1.0 - fr.mask.fraction
+    if valid < MIN_MASK_VALID:
+        raise InputError(mask, f"the mask leaves {100 * valid:.1f} % of the frame valid, less "
+                         f"than {100 * MIN_MASK_VALID:g} %: white is valid, black masked (an "
+                         "empty or inverted mask?)")
 
 
 def reference_frames(n_frames: int, stride: int) -> list[int]:

@@ -116,8 +116,12 @@ def _check_names(methods: Sequence[str], rescore: Sequence[str], poses: Sequence
 
     if not methods:
         raise InputError("--method", "no methods to score with")
-    for m in (*methods, *rescore):
-        get_method(m)
+    for option, names in (("--method", methods), ("--rescore", rescore)):
+        for m in names:
+            try:
+                get_method(m)
+            except InputError as exc:
+                raise InputError(option, exc.problem) from None
     for p in poses:
         if p not in POSE_MODES:
             raise InputError("--poses", f"unknown pose mode {p!r}; valid: {', '.join(POSE_MODES)}")
@@ -182,12 +186,20 @@ def run_batch(cases: Sequence[str | Path], out_dir: str | Path, *, poses: Sequen
     _check_names(methods, rescore, poses)
     out_dir = Path(out_dir)
     cases = [Path(c) for c in cases]
+    if not cases:
+        raise InputError("cases", "no case folders given")
     for c in cases:
         if not c.is_dir():
             raise InputError(c, "case folder not found")
-    names = [c.name for c in cases]
-    if len(set(names)) != len(names):
-        raise InputError("cases", "two case folders share a name; results would collide")
+    seen: dict[str, Path] = {}
+    for c in cases:
+        other = seen.setdefault(c.name, c)
+        if other is c:
+            continue
+        if other.resolve() == c.resolve():
+            raise InputError(c, "case folder given twice")
+        raise InputError(c, f"shares its name with the case folder {other}: their results "
+                         "would collide (cases/NAME__POSES); rename one")
     (resumable_dir(out_dir, inputs=cases, command="batch") / "cases").mkdir(exist_ok=True)
     jobs, redo, skipped = [], [], 0
     for c in cases:
@@ -261,8 +273,10 @@ def _remove_lost_attempts(jobs: Sequence[BatchJob]) -> None:
     """
     import shutil
 
+    from colonmatch.io.atomic import temp_glob
+
     for j in jobs:
-        for tmp in j.out.parent.glob(f".{j.out.name}.*.part"):
+        for tmp in j.out.parent.glob(temp_glob(j.out)):
             shutil.rmtree(tmp, ignore_errors=True)
 
 

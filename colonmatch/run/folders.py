@@ -138,7 +138,11 @@ class CaseFolder:
         frames = next((p for p in (root / VIDEO_NAME, root / FRAMES_NAME) if p.exists()), None)
         if frames is None:
             raise InputError(root, "no video.mp4 or frames/ in the case folder")
-        intr = _file(*(root / f"intrinsics{s}" for s in INTRINSICS_SUFFIXES))
+        intrs = [p for p in (root / f"intrinsics{s}" for s in INTRINSICS_SUFFIXES) if p.is_file()]
+        if len(intrs) > 1:
+            raise InputError(root, f"holds {' and '.join(p.name for p in intrs)}: keep one "
+                             "intrinsics file")
+        intr = intrs[0] if intrs else None
         if intr is None:
             raise InputError(root, "no intrinsics.json (or OpenCV's intrinsics.yaml/.xml) in the "
                              "case folder")

@@ -57,6 +57,12 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
     for m in settings.methods:       # unknown names fail before any work
         get_method(m)
     pose_source = None if case.poses is None else settings.pose_source(case.poses)
+    if pose_source is None:
+        _check_no_pose_options(settings)
+    else:                            # read now: a bad pose file fails before the CT's work
+        from colonmatch.io.poses import check_pose_file
+
+        check_pose_file(pose_source)
     out_dir = Path(out_dir)
     timings: dict[str, float] = {}
     # The files run reads, not the case folder: a result may go inside it (case/result).
@@ -133,6 +139,22 @@ def run_case(case_dir: str | Path, out_dir: str | Path, *, settings: RunSettings
 
             shutil.copy2(out_dir / REVIEW_FILE, tmp / REVIEW_FILE)
     return RunResult(out_dir, timings, summarise_table(table), figures, out_dir / report.name)
+
+
+def _check_no_pose_options(settings: RunSettings) -> None:
+    """Tracked poses (no trajectory): an option that says how to read one would be ignored,
+    and the run would not be the one asked for."""
+    from colonmatch.errors import InputError
+    from colonmatch.run.settings import POSE_OPTIONS
+
+    unused = {"T_sensor_cam": settings.T_sensor_cam is not None,
+              "units": settings.poses_units != "mm",
+              "time_offset_s": settings.poses_time_offset_s != 0}
+    for name, given in unused.items():
+        if given:
+            raise InputError(POSE_OPTIONS[name], f"applies to a trajectory, and this run tracks "
+                             f"the camera (--poses {settings.poses}, no trajectory file): give "
+                             "--poses FILE, or leave the option out")
 
 
 def _pose_path(poses: str, case_dir: str | Path) -> str:

@@ -34,7 +34,8 @@ from urllib.parse import parse_qs, urlsplit
 
 from colonmatch.errors import InputError
 
-__all__ = ["AccessPolicy", "guarded_server", "new_token", "normalise_origin", "page_url"]
+__all__ = ["AccessPolicy", "check_host", "guarded_server", "new_token", "normalise_origin",
+           "page_url"]
 
 _log = logging.getLogger(__name__)
 _LOOPBACK = ("127.0.0.1", "localhost", "::1")
@@ -112,6 +113,41 @@ def page_url(host: str, port: int, token: str | None = None) -> str:
     h = _bracket("127.0.0.1" if host in _ANY_INTERFACE else host)
     url = f"http://{h}:{port}"
     return url if token is None else f"{url}/?websocket=ws://{h}:{port}/?token={token}"
+
+
+def check_host(host: str, *, source: str = "--host", timeout_s: float = 5.0) -> None:
+    """Raise :class:`InputError` naming ``source`` unless ``host`` resolves (within
+    ``timeout_s``) to an address of this machine that a socket can listen on. viser's server
+    thread would otherwise die on it while the caller waits for a server that never comes."""
+    import socket
+
+    found: dict = {}
+
+    def resolve():
+        try:
+            found["infos"] = socket.getaddrinfo(host or None, 0, type=socket.SOCK_STREAM,
+                                                flags=socket.AI_PASSIVE)
+        except (OSError, UnicodeError, ValueError) as exc:     # gaierror, a NUL, a long label
+            found["error"] = exc
+
+    worker = threading.Thread(target=resolve, daemon=True)
+    worker.start()
+    worker.join(timeout_s)
+    shown = repr(host[:80] + ("…" if len(host) > 80 else ""))
+    hint = "give an address of this machine: 127.0.0.1 (default), 0.0.0.0 (every interface)"
+    if worker.is_alive():
+        raise InputError(source, f"{shown}: no answer from the name service in {timeout_s:g} s; {hint}")
+    if "error" in found:
+        exc = found["error"]
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise InputError(source, f"{shown} is not an address nor a known host name ({why}); {hint}")
+    family, kind, proto, _, address = found["infos"][0]
+    try:
+        with socket.socket(family, kind, proto) as s:
+            s.bind(address)
+    except OSError as exc:
+        raise InputError(source, f"{shown} is not an address of this machine "
+                         f"({exc.strerror or exc}); {hint}") from None
 
 
 def new_token() -> str:

@@ -18,7 +18,13 @@ from pathlib import Path
 import numpy as np
 
 from colonmatch.ctc.mesh import ColonMesh
-from colonmatch.viewer.access import AccessPolicy, guarded_server, page_url, wait_until_interrupted
+from colonmatch.viewer.access import (
+    AccessPolicy,
+    check_host,
+    guarded_server,
+    page_url,
+    wait_until_interrupted,
+)
 from colonmatch.viewer.batch import BatchBrowser, is_batch_dir, load_batch
 from colonmatch.viewer.cameras import OcCameras
 from colonmatch.viewer.colors import ColorScale, default_range, patch_interpolation
@@ -349,9 +355,11 @@ def serve(result_dir: str | Path, *, host: str = "127.0.0.1", port: int = 8080, 
         token: a secret the WebSocket URL must carry (``viewer.access.new_token()``); ``url``
             then includes it.
     Raises:
-        InputError: a missing or corrupt file, or a bad origin, named, before any server starts.
+        InputError: a missing or corrupt file, a host this machine cannot listen on, or a bad
+            origin, named, before any server starts.
     """
     t0 = time.perf_counter()
+    check_host(host, source="host")
     policy = AccessPolicy.make(host, allow_origins, token)
     # Everything is read and checked before a server starts.
     batch = load_batch(result_dir) if is_batch_dir(result_dir) else None

@@ -23,6 +23,10 @@ __all__ = ["BatchBrowser", "BatchCase", "BatchData", "CaseAnswer", "is_batch_dir
 
 TABLE_FILE = "results.csv"
 _KEY_COLUMNS = ("case", "poses", "method", "status")
+# What a batch table may hold: far above any batch's (1000 cases x 6 methods is ~1 MB), well
+# below what would stall the browser the table is sent to.
+MAX_TABLE_BYTES = 64 << 20
+MAX_METHODS = 64
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,7 +110,7 @@ def is_batch_dir(path: str | Path) -> bool:
     if not table.is_file():
         return False
     try:
-        with open(table, encoding="utf-8", newline="") as fh:
+        with open(table, encoding="utf-8-sig", newline="") as fh:     # -sig: saved by Excel
             header = next(csv.reader(fh), [])
     except (OSError, UnicodeDecodeError, csv.Error):
         return False
@@ -117,7 +121,8 @@ def load_batch(folder: str | Path) -> BatchData:
     """Read a batch folder's ``results.csv`` and find each case's result folder.
 
     Raises:
-        InputError: naming results.csv when it is missing or not a batch table.
+        InputError: naming results.csv when it is missing, not a batch table, or a row
+            does not read (a short row, a number that is not one, a huge cell).
     """
     from colonmatch.run.folders import Readable
     from colonmatch.viewer.review import load_review
@@ -127,8 +132,7 @@ def load_batch(folder: str | Path) -> BatchData:
     if not is_batch_dir(root):
         raise InputError(table, "missing or not a batch table (its header must name "
                          f"{', '.join(_KEY_COLUMNS)}): make one with `colonmatch batch`")
-    with open(table, encoding="utf-8", newline="") as fh:
-        rows = list(csv.DictReader(fh))
+    rows = _read_table(Readable((root.resolve(),)).required(table))
     inside = Readable(((root / "cases").resolve(),))
     grouped: dict[tuple[str, str], list[dict]] = {}
     for r in rows:
@@ -159,6 +163,30 @@ def load_batch(folder: str | Path) -> BatchData:
     return BatchData(root, tuple(cases))
 
 
+def _read_table(table: Path) -> list[dict]:
+    """results.csv's rows, checked: each has the key columns, numbers read as numbers."""
+    if table.stat().st_size > MAX_TABLE_BYTES:
+        raise InputError(table, f"{table.stat().st_size >> 20} MB; a batch table is at most "
+                         f"{MAX_TABLE_BYTES >> 20} MB")
+    rows, reader = [], None
+    try:
+        with open(table, encoding="utf-8-sig", newline="") as fh:
+            reader = csv.DictReader(fh)
+            for r in reader:
+                if any(r.get(k) is None for k in _KEY_COLUMNS):
+                    raise ValueError(f"fewer cells than the header's {len(reader.fieldnames)}")
+                if any("\x00" in r[k] for k in ("case", "poses")):      # no file name holds one
+                    raise ValueError("a NUL character in a case or pose mode")
+                _int(r.get("answer_polyp")), _float(r.get("confidence")), _float(r.get("log_ratio"))
+                rows.append(r)
+    except (OSError, UnicodeDecodeError, csv.Error, ValueError) as exc:
+        raise InputError(table, f"line {reader.line_num if reader else 1}: {exc}") from None
+    methods = {r["method"] for r in rows if r["status"] == "ok" and r["method"]}
+    if len(methods) > MAX_METHODS:
+        raise InputError(table, f"{len(methods)} methods; a batch table has at most {MAX_METHODS}")
+    return rows
+
+
 def table_markdown(batch: BatchData, current: str | None = None,
                    reviews: dict[str, str | None] | None = None) -> str:
     """The results table: a row per case, each method's verdict, the review; ▶ marks ``current``."""
@@ -166,7 +194,7 @@ def table_markdown(batch: BatchData, current: str | None = None,
 
     reviews = {c.key: c.review for c in batch.cases} if reviews is None else reviews
     methods = batch.methods
-    head = ["", "case", "poses", *methods, "review"]
+    head = ["", "case", "poses", *(md(m) for m in methods), "review"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for c in batch.cases:
         by = {a.method: a for a in c.answers}
@@ -213,7 +241,7 @@ class BatchBrowser:
         gui.configure_theme(control_width="large")
         n_failed = sum(c.status != "ok" for c in batch.cases)
         with gui.add_folder("Batch"):
-            gui.add_markdown(f"**colonmatch batch** · `{batch.root.name}` · {len(batch.cases)} "
+            gui.add_markdown(f"**colonmatch batch** · {md(batch.root.name)} · {len(batch.cases)} "
                              f"cases, {n_failed} failed")
             self.table = gui.add_markdown(table_markdown(batch, None, self._reviews))
             none = not self._keys
@@ -333,8 +361,17 @@ def md(text: str) -> str:
 
 
 def _int(text: str | None) -> int | None:
-    return int(text) if text not in (None, "") else None
+    if text in (None, ""):
+        return None
+    if not text.isascii() or not text.isdigit():      # int() takes "٣" and "1_0"
+        raise ValueError(f"answer_polyp {text[:40]!r} is not a polyp id")
+    return int(text)
 
 
 def _float(text: str | None) -> float | None:
-    return float(text) if text not in (None, "") else None
+    if text in (None, ""):
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(f"{text[:40]!r} is not a number") from None

@@ -42,7 +42,7 @@ class ControlPanel:
         self.data = data
         self._syncing = False
         gui.configure_theme(control_width="large")
-        gui.add_markdown(f"**colonmatch** · `{data.root.name}` · {len(data.centers_mm)} patches, "
+        gui.add_markdown(f"**colonmatch** · {plain_markdown(data.root.name)} · {len(data.centers_mm)} patches, "
                          f"{len(data.vertices):,} vertices")
         with gui.add_folder("Heatmap"):
             self.method = gui.add_dropdown("Method", data.method_names, initial_value=m.name)

@@ -36,6 +36,8 @@ VERSION = 1
 DECISIONS = ("accept", "reject", "unsure")
 MAX_COMMENT_CHARS = 2000
 MAX_REVIEWER_CHARS = 64
+MAX_FIELD_CHARS = 200           # method, time_utc, colonmatch_version
+MAX_REVIEW_BYTES = 16 << 20     # thousands of reviews; a larger file is not a review history
 _write_lock = threading.Lock()     # two tabs clicking at once append in turn, not over each other
 
 
@@ -74,7 +76,8 @@ class Review:
         time_utc: when, ISO 8601 UTC to the second.
         colonmatch_version: the version that wrote the review.
     Raises:
-        InputError: an unknown decision, a comment or name too long, a name with a path in it.
+        InputError: an unknown decision, a comment or name too long, a name with a path in
+            it, a field of the wrong type (a review.json written by hand).
     """
 
     decision: str
@@ -88,7 +91,7 @@ class Review:
     colonmatch_version: str = dataclasses.field(default_factory=_version)
 
     def __post_init__(self):
-        if self.decision not in DECISIONS:
+        if not isinstance(self.decision, str) or self.decision not in DECISIONS:
             raise InputError("decision", f"unknown {self.decision!r}; valid: {', '.join(DECISIONS)}")
         if not isinstance(self.comment, str) or len(self.comment) > MAX_COMMENT_CHARS:
             n = len(self.comment) if isinstance(self.comment, str) else type(self.comment).__name__
@@ -98,6 +101,20 @@ class Review:
                 or any(c in name for c in "/\\\n\r\t")):
             raise InputError("reviewer", f"{name!r} is not a user name (1-{MAX_REVIEWER_CHARS} "
                              "characters, no slash or line break)")
+        for key in ("method", "time_utc", "colonmatch_version"):
+            value = getattr(self, key)
+            if not isinstance(value, str) or not 0 < len(value) <= MAX_FIELD_CHARS:
+                raise InputError(key, f"must be text of 1-{MAX_FIELD_CHARS} characters, got "
+                                 f"{type(value).__name__}")
+        for key, optional in (("patch_id", False), ("polyp_id", True)):
+            value = getattr(self, key)
+            if not (value is None and optional) and not (
+                    isinstance(value, int) and not isinstance(value, bool) and value >= 0):
+                raise InputError(key, f"must be a patch or polyp number, got {value!r:.40}")
+        c = self.confidence
+        if c is not None and not (isinstance(c, (int, float)) and not isinstance(c, bool)
+                                  and 0.0 <= c <= 1.0):
+            raise InputError("confidence", f"must be a probability 0-1 or null, got {c!r:.40}")
 
     @property
     def answer_text(self) -> str:
@@ -149,9 +166,20 @@ def load_reviews(result_dir: str | Path) -> tuple[Review, ...]:
     Raises:
         InputError: naming ``review.json`` when it does not read as one.
     """
+    from colonmatch.run.folders import Readable
+
     path = review_path(result_dir)
-    if not path.is_file():
+    if not (path.exists() or path.is_symlink()):
         return ()
+    # What the viewer reads it shows to every browser: a review.json that links out of the
+    # result folder (a shared folder's trap) is not read, nor a pipe or device.
+    if not Readable((path.parent.resolve(),)).allows(path):
+        raise InputError(path, "links outside the result folder (or in a loop): not read; it is "
+                         "left as it is: move it aside to record a new review")
+    if not path.is_file() or path.stat().st_size > MAX_REVIEW_BYTES:
+        what = "not a regular file" if not path.is_file() else f"over {MAX_REVIEW_BYTES >> 20} MB"
+        raise InputError(path, f"{what}: not read; it is left as it is: move it aside to "
+                         "record a new review")
     try:
         raw = json.loads(path.read_text(encoding="utf-8"))
         if raw.get("format") != FORMAT or not isinstance(raw.get("reviews"), list):
@@ -162,7 +190,8 @@ def load_reviews(result_dir: str | Path) -> tuple[Review, ...]:
             if missing:     # no default may stand in for what a reviewer recorded
                 raise ValueError(f"review {i} lacks {', '.join(missing)}")
         return tuple(Review(**{k: r[k] for k in fields}) for r in raw["reviews"])
-    except (OSError, UnicodeDecodeError, ValueError, TypeError, AttributeError, InputError) as exc:
+    except (OSError, UnicodeDecodeError, ValueError, TypeError, AttributeError, RecursionError,
+            InputError) as exc:
         raise InputError(path, f"unreadable review file ({type(exc).__name__}: {exc}); it is "
                          "left as it is: move it aside to record a new review") from None
 
@@ -271,7 +300,7 @@ class ReviewPanel:
             self.answer.content = "no verdict to review (summary.json has none)"
             return
         v = s.verdict
-        self.answer.content = f"**{s.method}** says {_md(v.text)}, patch {v.patch_id}"
+        self.answer.content = f"**{_md(s.method)}** says {_md(v.text)}, patch {_md(v.patch_id)}"
 
     def _show_previous(self) -> None:
         try:
@@ -285,8 +314,8 @@ class ReviewPanel:
             self.previous.content = "not reviewed yet"
             return
         r = history[-1]
-        text = (f"last review: **{r.decision}** of {r.method}'s {_md(r.answer_text)} by "
-                f"{_md(r.reviewer)}, {r.time_utc}")
+        text = (f"last review: **{_md(r.decision)}** of {_md(r.method)}'s {_md(r.answer_text)} "
+                f"by {_md(r.reviewer)}, {_md(r.time_utc)}")
         if r.comment:
             text += f": “{_md(r.comment)}”"
         now = self.summary.get(r.method)
@@ -301,9 +330,9 @@ class ReviewPanel:
         try:
             moved = set_aside(self.result_dir)
         except OSError as exc:
-            self.status.content = f"**not moved**: {_md(str(exc))}"
+            self.status.content = f"**not moved**: {_md(f'{type(exc).__name__}: {exc.strerror}')}"
             return
-        self.status.content = f"the unreadable file is now {moved.name}"
+        self.status.content = f"the unreadable file is now {_md(moved.name)}"
         self._show_previous()
 
 
