@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _cli(*args, cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "colonmatch", "calibrate", *map(str, args)],
-                          cwd=cwd, capture_output=True, text=True, timeout=120,
+                          cwd=cwd, capture_output=True, text=True, encoding="utf-8", errors="replace", timeout=120,
                           env={**os.environ, "PYTHONPATH": str(ROOT)})
 
 
@@ -178,7 +178,7 @@ def test_standard_deviations_are_reported_and_bounded(good, tmp_path, monkeypatc
         assert 0 < 1.96 * std[name] < calib.MAX_REL_STD * record[name], name
         assert record[name] == pytest.approx(getattr(views.intrinsics, name), rel=0.01)
     # The same fit, held to a bound it does not meet, is refused.
-    monkeypatch.setattr(calib, "MAX_REL_STD", 1e-4)
+    monkeypatch.setattr(calib.views, "MAX_REL_STD", 1e-4)
     with pytest.raises(InputError, match=r"the fit is uncertain: fx .* \(95 %\)"):
         calibrate(frames, board=BOARD, square_mm=SQUARE_MM, model="pinhole")
 

@@ -59,7 +59,7 @@ def test_console_script_prints_one_line_and_exits_2(tmp_path):
     code = ("import sys; from colonmatch.cli import main; "
             f"sys.argv = ['colonmatch', 'ctc', {str(tmp_path / 'missing.nii.gz')!r}, '--out', "
             f"{str(tmp_path / 'o')!r}]; main()")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, encoding="utf-8", errors="replace", timeout=120)
     # Every command module is imported here (main registers them all): a broken import fails.
     assert proc.returncode == 2, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]

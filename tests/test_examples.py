@@ -13,7 +13,7 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 def _run(*args, timeout=600) -> str:
-    r = subprocess.run([sys.executable, *map(str, args)], capture_output=True, text=True,
+    r = subprocess.run([sys.executable, *map(str, args)], capture_output=True, text=True, encoding="utf-8", errors="replace",
                        timeout=timeout)
     assert r.returncode == 0, r.stderr[-3000:]
     return r.stdout

@@ -43,7 +43,7 @@ def test_version_is_one_number():
 
     assert colonmatch.__version__ == PYPROJECT["project"]["version"]
     r = subprocess.run([sys.executable, "-m", "colonmatch", "--version"], capture_output=True,
-                       text=True, timeout=60)
+                       text=True, encoding="utf-8", errors="replace", timeout=60)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == f"colonmatch {colonmatch.__version__}"
 

@@ -153,7 +153,7 @@ def test_video_frames_decode_with_the_stated_size(small_paper_case):
 def test_bad_arguments(tmp_path, args, message):
     out = tmp_path / "case"
     r = subprocess.run([sys.executable, "-m", "colonmatch.cli", "phantom", str(out), *args],
-                       capture_output=True, text=True)
+                       capture_output=True, text=True, encoding="utf-8", errors="replace")
     assert r.returncode == 2
     assert message in r.stderr and r.stderr.count("\n") == 1
     assert not out.exists()
@@ -164,6 +164,6 @@ def test_existing_output_is_not_overwritten(tmp_path):
     out.mkdir()
     (out / "mine.txt").write_text("keep")
     r = subprocess.run([sys.executable, "-m", "colonmatch.cli", "phantom", str(out)],
-                       capture_output=True, text=True)
+                       capture_output=True, text=True, encoding="utf-8", errors="replace")
     assert r.returncode == 2 and "not empty" in r.stderr
     assert (out / "mine.txt").read_text() == "keep"

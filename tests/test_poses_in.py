@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from colonmatch.errors import InputError
-from colonmatch.io.poses import PoseSource, check_rigid, poses_for_frames, read_T_sensor_cam
+from colonmatch.io.pose_checks import check_rigid
+from colonmatch.io.poses import PoseSource, poses_for_frames, read_T_sensor_cam
 from colonmatch.io.trajectory import TIME_TOL_S, interpolate_poses, write_tum
 from colonmatch.transforms import look_at
 

@@ -105,7 +105,7 @@ def cli_runs(tmp_path_factory):
         if "--out" not in args:
             args += ["--out", str(out)]
         proc = subprocess.run([sys.executable, "-m", "colonmatch", *args], capture_output=True,
-                              text=True, timeout=300, cwd=inp)
+                              text=True, encoding="utf-8", errors="replace", timeout=300, cwd=inp)
         return name, (proc, inp, out)
 
     with ThreadPoolExecutor(4) as pool:

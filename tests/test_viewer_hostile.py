@@ -380,7 +380,7 @@ def test_wide_results_csv_and_odd_case_names_load(tmp_path):
 def test_cli_view_bad_results_csv_is_one_line(tmp_path):
     root = _batch_table(tmp_path / "batch", BAD_TABLES["answer_polyp not a number"])
     p = subprocess.run([sys.executable, "-m", "colonmatch", "view", str(root), "--port", "0"],
-                       capture_output=True, text=True, timeout=60)
+                       capture_output=True, text=True, encoding="utf-8", errors="replace", timeout=60)
     lines = [ln for ln in p.stderr.splitlines() if ln.startswith("error:")]
     assert p.returncode == 2 and len(lines) == 1 and "results.csv" in lines[0], p.stderr
     assert "Traceback" not in p.stderr
@@ -393,7 +393,7 @@ def test_cli_view_unusable_host_is_one_line_at_once(tmp_path, host):
     res = make_result_dir(tmp_path / "result", n_patches=20, n_theta=24, n_len=30)
     t0 = time.perf_counter()
     p = subprocess.run([sys.executable, "-m", "colonmatch", "view", str(res.root), "--host", host],
-                       capture_output=True, text=True, timeout=60)
+                       capture_output=True, text=True, encoding="utf-8", errors="replace", timeout=60)
     lines = [ln for ln in p.stderr.splitlines() if ln.startswith("error:")]
     assert p.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: --host:"), p.stderr
     assert "Traceback" not in p.stderr and time.perf_counter() - t0 < 30

@@ -20,7 +20,8 @@ from colonmatch.io.atomic import atomic_dir, check_output
 from colonmatch.io.colmap import check_model_camera
 from colonmatch.io.intrinsics import Intrinsics, read_intrinsics
 from colonmatch.io.ply import write_cloud
-from colonmatch.io.poses import FramePoses, PoseSource, check_depth_scale, poses_for_frames
+from colonmatch.io.pose_checks import check_depth_scale
+from colonmatch.io.poses import FramePoses, PoseSource, poses_for_frames
 from colonmatch.io.trajectory import write_tum
 from colonmatch.recon.frames import Frames, load_frames
 from colonmatch.recon.fusion import FusionResult, fuse_depth_maps
