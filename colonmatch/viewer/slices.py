@@ -83,7 +83,7 @@ class Window:
 # Presets for reading CT colonography in 2D. The wide "lung" type window is the one CTC is read
 # with (air against mucosa, folds, polyps); soft tissue to characterise a finding (fat in a
 # lipoma, tagged stool); bone for dense tagging.
-_KELMAC = ("CTC 2D reading: lung window W/L 1500/-200 and soft tissue 400/100 "
+_KELMAC = ("CTC 2D reading: lung window W/L 1500/-200 and soft-tissue window W/L 400/100 "
            "(kelmacmedical.us/virtual-colonoscopy/reading-the-data-sets.html)")
 _SLATER = ("Slater et al., Radiology 2006;240:101-109, viewing windows for polyp conspicuity "
            "and measurement: lung L -500 W 1500, bone L 500 W 2500, abdomen L 40 W 400")
